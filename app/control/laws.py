@@ -1,0 +1,96 @@
+"""Control laws: task-space PD regulation (Section V) and human-like reaching (Section VII).
+
+Both return the joint torque and the task-space force f = J_M+^T tau that the
+observer must be told was commanded (for the PD law this is exactly u + f_hat_d,
+because J_M+^T N^T = 0).
+
+**Regulation** (eq. 13, Section V):
+
+    u    = K (x_ref - x) - B x_dot                     per axis
+    f    = u + f_hat_d
+    tau0 = g(q) - D_n v + K_n (q_home - q)
+    tau  = J^T f + N^T tau0,     N^T = I - J^T J_M+^T  (eq. 12)
+
+tau0 is what the null space gets. The task-space part of gravity, eta = J_M+^T g, is
+part of the disturbance of eq. (14) and is estimated by the observer; the *rest* of
+gravity, N^T g, does not reach the observer (it produces no task force), so without it
+the elbow would sag freely. N^T g is therefore fed forward from the model. D_n damps
+null-space motion so that a pushed elbow swings, yields and settles instead of drifting
+for ever; K_n (default 0) can pull the posture back toward q_home. With the observer
+off, f_hat_d is replaced by the model's eta, which makes tau = J^T u + g - N^T (D_n v):
+PD plus model gravity compensation, the no-observer baseline.
+
+**Reaching** (eq. 21-25):
+
+    phi   = clip(pi (|dx0| - |dx|) / (2 |dx0|), 0, pi/2)     progress, 0 -> pi/2
+    K_V   = diag(C_i sin phi)                                 damping grows (eq. 22-23)
+    F_mus = diag(f_i cos phi)                                 stiffness fades (eq. 24-25)
+    y     = W_f [K_V v + k F_mus J^T dx],  W_f = diag(1/(tau_i s + 1))  (muscle filter)
+    tau   = -y + J^T f_hat_d + N^T g
+
+with dx = x - x_target. The bracket of eq. (21) is a joint torque, so f_hat_d enters
+through J^T, as in eq. (13); N^T g plays the same role as in regulation. phi is clipped
+so that a perturbation that takes the hand further away than at the start cannot make
+the damping negative. W_f is discretised exactly for a held input (a = e^{-dt/tau_i})
+and starts at zero: the muscles are relaxed when the reach begins.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from app.model import TaskTerms
+
+
+def _null_torque(t: TaskTerms, f: np.ndarray, tau0: np.ndarray) -> np.ndarray:
+    """J^T f + N^T tau0, without forming the 7x7 projector."""
+    return tau0 + t.J.T @ (f - t.JMpinv.T @ tau0)
+
+
+class RegulationLaw:
+    def __init__(self, *, K: np.ndarray, B: np.ndarray, null_damping: float,
+                 null_stiffness: float, q_home: np.ndarray) -> None:
+        self.K = np.asarray(K, float).copy()
+        self.B = np.asarray(B, float).copy()
+        self.null_damping = float(null_damping)
+        self.null_stiffness = float(null_stiffness)
+        self.q_home = np.asarray(q_home, float).copy()
+
+    def torque(self, t: TaskTerms, x_ref: np.ndarray, f_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(tau (7,), f (3,)) for the state in `t`, reference x_ref (3,) and f_hat_d (3,)."""
+        u = self.K * (x_ref - t.x) - self.B * t.xd
+        f = u + f_hat
+        tau0 = t.g - self.null_damping * t.v
+        if self.null_stiffness:
+            tau0 = tau0 + self.null_stiffness * (self.q_home - t.q)
+        return _null_torque(t, f, tau0), f
+
+
+class ReachingLaw:
+    def __init__(self, *, C: np.ndarray, f: np.ndarray, k: float, tau: np.ndarray, dt: float) -> None:
+        self.C = np.asarray(C, float).copy()
+        self.f = np.asarray(f, float).copy()
+        self.k = float(k)
+        self.a = np.exp(-dt / np.asarray(tau, float))
+        self.y = np.zeros(7)
+        self.target = np.zeros(3)
+        self.dx0 = 1.0
+        self.phi = 0.0
+
+    def start(self, x0: np.ndarray, target: np.ndarray) -> None:
+        self.target = np.asarray(target, float).copy()
+        self.dx0 = max(float(np.linalg.norm(x0 - self.target)), 1e-9)
+        self.y[:] = 0.0
+        self.phi = 0.0
+
+    def torque(self, t: TaskTerms, f_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dx = t.x - self.target
+        r = math.sqrt(float(dx @ dx))
+        phi = min(max(math.pi * (self.dx0 - r) / (2.0 * self.dx0), 0.0), 0.5 * math.pi)
+        self.phi = phi
+        cmd = self.C * math.sin(phi) * t.v + self.k * self.f * math.cos(phi) * (t.J.T @ dx)
+        self.y = self.a * self.y + (1.0 - self.a) * cmd
+        tau = _null_torque(t, f_hat, t.g) - self.y
+        return tau, t.JMpinv.T @ tau

@@ -1,0 +1,182 @@
+"""Task-space disturbance observers (Section IV, eq. 13-19), pure numpy.
+
+The Q-filter of eq. (18), with tau_s = 1 / (2 pi f_c),
+
+    Q(s) = (3 tau s + 1) / (tau s + 1)^3,
+
+has relative degree 2, applied per axis X, Y, Z.
+
+Nominal models R_N (force from end-effector position):
+    lumped     R_N x = M_s' x_ddot + B_s' x_dot                 (diagonal, per axis)
+    nonlinear  R_N x = Lambda(q) x_ddot + mu(q, v)              (Section VI)
+
+The observer estimates the lumped disturbance f_d of eq. (14) so that the commanded
+force is f = u + f_hat_d and the closed loop behaves as R_N x = u:
+
+    f_hat_d = Q (f - R_N x)                                     (eq. 19 rearranged)
+
+**No numerical differentiation.** Both nominal models are written in *momentum form*,
+R_N x = dp/dt + h, with a task momentum p and a force h that need only measured joint
+positions and velocities (x_dot = J v):
+
+    lumped:     p = M_s' x_dot,       h = B_s' x_dot
+    nonlinear:  p = Lambda x_dot,     h = mu - Lambda_dot x_dot
+
+(since Lambda x_ddot = d/dt(Lambda x_dot) - Lambda_dot x_dot, with Lambda_dot computed
+analytically, see app.model). Then
+
+    f_hat_d = Q(s) [f - h]  -  (s Q(s)) [p],
+
+and s Q(s) is strictly proper (relative degree 1), so the derivative of p is taken by the
+filter, exactly, never by differencing samples. Both filters share the denominator
+(tau s + 1)^3: one 3-state system per axis with two inputs, discretised once with
+scipy.signal.cont2discrete (zero-order hold: the force really is held over the period).
+
+**Null-space velocity.** mu defaults to the exact task-space Coriolis force
+J_M+^T C v - Lambda J_dot v with the *measured* v, null-space motion included; the
+paper's Gamma x_dot (eq. 7) equals it only when v = J_M+ x_dot. `coriolis = "paper"`
+selects Gamma x_dot as printed, for comparison.
+
+**Bumpless.** `reset(y, p)` puts the filter at the steady state whose output is y while
+its momentum input is p. The observer starts there (y = the disturbance of the arm at
+rest, gravity eta(q0)); changing the cut-off or the nominal model re-bases the new
+filter on the current output and the new model's momentum, so nothing jumps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy import signal
+
+from app.model import TaskTerms
+
+NominalKind = Literal["lumped", "nonlinear"]
+AXES = 3
+
+
+def q_filter_tf(cutoff_hz: float) -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator of Q(s) (eq. 18), highest power first."""
+    tau = 1.0 / (2.0 * math.pi * cutoff_hz)
+    return np.array([3.0 * tau, 1.0]), np.array([tau**3, 3.0 * tau**2, 3.0 * tau, 1.0])
+
+
+@dataclass(frozen=True, slots=True)
+class DiscreteQ:
+    """x[k+1] = Ad x[k] + B1 u1[k] + B2 u2[k];  y[k] = C x[k]   (per axis, 3 states).
+
+    y = Q u1 + (s Q) u2 in the continuous limit; the DOB feeds u1 = f - h, u2 = -p."""
+
+    cutoff_hz: float
+    dt: float
+    Ad: np.ndarray  # (3, 3)
+    B1: np.ndarray  # (3,)
+    B2: np.ndarray  # (3,)
+    C: np.ndarray  # (3,)
+    ss_gain: np.ndarray  # (3, 2): steady state x = ss_gain @ [u1, u2]
+
+    @classmethod
+    def design(cls, cutoff_hz: float, dt: float) -> DiscreteQ:
+        if not 0.0 < cutoff_hz < 0.5 / dt:
+            raise ValueError(f"cut-off must be in (0, {0.5 / dt:g}) Hz, got {cutoff_hz}")
+        num, den = q_filter_tf(cutoff_hz)
+        num, den = num / den[0], den / den[0]  # monic denominator
+        # Observable canonical form of b(s)/(s^3 + a2 s^2 + a1 s + a0): both Q and s Q share
+        # the denominator, so one state x carries both, each numerator entering through
+        # its own input column; the output is the last state.
+        a2, a1, a0 = den[1], den[2], den[3]
+        A = np.array([[0.0, 0.0, -a0], [1.0, 0.0, -a1], [0.0, 1.0, -a2]])
+        n_q = np.array([num[1], num[0], 0.0])  # Q numerator b0 + b1 s (+ 0 s^2)
+        n_sq = np.array([0.0, num[1], num[0]])  # s Q numerator: b0 s + b1 s^2
+        B = np.column_stack([n_q, n_sq])
+        C = np.array([[0.0, 0.0, 1.0]])
+        Ad, Bd, Cd, _, _ = signal.cont2discrete((A, B, C, np.zeros((1, 2))), dt, method="zoh")
+        ss = np.linalg.solve(np.eye(3) - Ad, Bd)
+        return cls(cutoff_hz, dt, Ad, Bd[:, 0].copy(), Bd[:, 1].copy(), Cd[0].copy(), ss)
+
+    def frequency_response(self, f_hz: np.ndarray) -> np.ndarray:
+        """Discrete Q(e^{jwT}) at the given frequencies (the filter as implemented)."""
+        z = np.exp(2j * math.pi * np.asarray(f_hz) * self.dt)
+        out = np.empty(z.shape, complex)
+        for i, zi in enumerate(z.ravel()):
+            out.ravel()[i] = self.C @ np.linalg.solve(zi * np.eye(3) - self.Ad, self.B1)
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class LumpedParams:
+    mass: np.ndarray  # (3,) kg
+    damping: np.ndarray  # (3,) kg/s
+
+
+class TaskDOB:
+    """One task-space DOB; the nominal model can be swapped live without a jump.
+
+    Per tick: `estimate()` gives f_hat_d from inputs up to the previous tick (the filter
+    is strictly proper), then `update(f, terms)` feeds this tick's commanded task force
+    and measured state.
+    """
+
+    def __init__(self, *, kind: NominalKind, cutoff_hz: float, dt: float, lumped: LumpedParams,
+                 coriolis: Literal["full", "paper"] = "full") -> None:
+        self.kind: NominalKind = kind
+        self.lumped = lumped
+        self.coriolis = coriolis
+        self.q = DiscreteQ.design(cutoff_hz, dt)
+        self.x = np.zeros((3, AXES))  # filter states, one column per axis
+        self._p = np.zeros(AXES)
+        self._h = np.zeros(AXES)
+        self._y = np.zeros(AXES)
+
+    # ---------------------------------------------------------------- nominal model
+    def momentum(self, t: TaskTerms, out_p: np.ndarray, out_h: np.ndarray) -> None:
+        """p and h of the momentum form (module docstring) at the current state."""
+        if self.kind == "lumped":
+            np.multiply(self.lumped.mass, t.xd, out=out_p)
+            np.multiply(self.lumped.damping, t.xd, out=out_h)
+        else:
+            np.dot(t.Lambda, t.xd, out=out_p)
+            mu = t.mu_full if self.coriolis == "full" else t.Gamma @ t.xd
+            out_h[:] = mu - t.Lambda_dot @ t.xd
+
+    def nominal_force(self, t: TaskTerms, xdd: np.ndarray) -> np.ndarray:
+        """R_N x for a given task acceleration (for tests and diagnostics)."""
+        if self.kind == "lumped":
+            return self.lumped.mass * xdd + self.lumped.damping * t.xd
+        mu = t.mu_full if self.coriolis == "full" else t.Gamma @ t.xd
+        return t.Lambda @ xdd + mu
+
+    # ---------------------------------------------------------------- filter
+    def estimate(self) -> np.ndarray:
+        """f_hat_d (3,) N, world axes."""
+        np.dot(self.q.C, self.x, out=self._y)
+        return self._y
+
+    def update(self, f: np.ndarray, t: TaskTerms) -> None:
+        """Feed the commanded task force f (3,) applied from this tick, and the state."""
+        self.momentum(t, self._p, self._h)
+        q = self.q
+        self.x = q.Ad @ self.x + np.outer(q.B1, f - self._h) - np.outer(q.B2, self._p)
+
+    def reset(self, y: np.ndarray, t: TaskTerms) -> None:
+        """Steady state with output `y` (3,) and the current model's momentum at `t`."""
+        self.momentum(t, self._p, self._h)
+        self.x = self.q.ss_gain[:, :1] * y[None, :] - self.q.ss_gain[:, 1:] * self._p[None, :]
+        # the steady state for a constant u1 = y has output C ss1 y = y (DC gain 1)
+
+    def retune(self, t: TaskTerms, *, cutoff_hz: float | None = None, kind: NominalKind | None = None,
+               lumped: LumpedParams | None = None, coriolis: Literal["full", "paper"] | None = None) -> None:
+        """Change cut-off or nominal model mid-run, bumplessly (output held)."""
+        y = self.estimate().copy()
+        if cutoff_hz is not None and cutoff_hz != self.q.cutoff_hz:
+            self.q = DiscreteQ.design(cutoff_hz, self.q.dt)
+        if kind is not None:
+            self.kind = kind
+        if lumped is not None:
+            self.lumped = lumped
+        if coriolis is not None:
+            self.coriolis = coriolis
+        self.reset(y, t)

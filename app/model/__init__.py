@@ -1,0 +1,181 @@
+"""The arm's rigid-body model, computed with Pinocchio (the only module that imports it).
+
+Joint space (eq. 1-4):  M(q) a + C(q, v) v + g(q) = tau - tau_e   (friction left out)
+with C in the Christoffel form, so that M_dot - 2 C is skew-symmetric (eq. 3) and
+M_dot = C + C^T.
+
+Task space at the end-effector point (eq. 6-7), with J the 3x7 position Jacobian in the
+world frame:
+
+    A      = J M^-1 J^T,       Lambda = A^-1                       (3x3)
+    J_M+   = M^-1 J^T Lambda                                         (7x3, eq. 7)
+    Gamma  = J_M+^T (C - M J_M+ J_dot) J_M+                          (3x3, eq. 7)
+    eta    = J_M+^T g                                                (3,   eq. 7)
+    N^T    = I - J^T J_M+^T                                          (7x7, eq. 12)
+
+and two forms of the task-space Coriolis force:
+
+    mu_full  = J_M+^T C v - Lambda J_dot v      exact for any v, null-space motion included
+    mu_paper = Gamma x_dot                      eq. 7 as printed; equal to mu_full only when
+                                                v = J_M+ x_dot (no null-space velocity)
+
+Premultiplying the joint dynamics by J_M+^T gives exactly
+    Lambda x_ddot + mu_full + eta = J_M+^T (tau - tau_e),
+because J_M+^T M = Lambda J and x_ddot = J a + J_dot v.
+
+`Lambda_dot` (used by the momentum-form observer, see app.control.observer) is computed
+analytically: Lambda_dot = -Lambda A_dot Lambda with
+A_dot = J_dot Y + Y^T J_dot^T - Y^T M_dot Y, Y = M^-1 J^T, M_dot = C + C^T.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from app.paths import ARM_URDF
+
+NV = 7  # joints
+EE_FRAME = "ee"
+LINK_NAMES = tuple(f"link{i}" for i in range(1, NV + 1))
+
+
+@dataclass(slots=True)
+class TaskTerms:
+    """Everything the controllers and observers need at one (q, v). Arrays are owned
+    by the ArmModel and overwritten by the next `update`; copy what you keep."""
+
+    q: np.ndarray = field(default_factory=lambda: np.zeros(NV))
+    v: np.ndarray = field(default_factory=lambda: np.zeros(NV))
+    M: np.ndarray = field(default_factory=lambda: np.zeros((NV, NV)))
+    Minv: np.ndarray = field(default_factory=lambda: np.zeros((NV, NV)))
+    C: np.ndarray = field(default_factory=lambda: np.zeros((NV, NV)))
+    g: np.ndarray = field(default_factory=lambda: np.zeros(NV))
+    x: np.ndarray = field(default_factory=lambda: np.zeros(3))  # end-effector, world (m)
+    xd: np.ndarray = field(default_factory=lambda: np.zeros(3))  # J v (m/s)
+    J: np.ndarray = field(default_factory=lambda: np.zeros((3, NV)))
+    Jdot: np.ndarray = field(default_factory=lambda: np.zeros((3, NV)))
+    Lambda: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    Lambda_dot: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    JMpinv: np.ndarray = field(default_factory=lambda: np.zeros((NV, 3)))  # J_M+
+    Gamma: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    eta: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    mu_full: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+def inv3_spd(A: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric 3x3 matrix by its adjugate, symmetric to the last bit.
+
+    Six times faster than np.linalg.inv at this size, which matters at 1 kHz."""
+    (a, b, c), (_, e, f), (_, _, i) = A.tolist()
+    c00 = e * i - f * f
+    c01 = c * f - b * i
+    c02 = b * f - c * e
+    det = a * c00 + b * c01 + c * c02
+    if not det > 0.0:
+        raise np.linalg.LinAlgError(f"task-space inertia is singular (det J M^-1 J^T = {det:.3g})")
+    r = 1.0 / det
+    c11 = a * i - c * c
+    c12 = b * c - a * f
+    c22 = a * e - b * b
+    return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) * r
+
+
+class ArmModel:
+    """Pinocchio model of the arm; `update(q, v)` fills one `TaskTerms` in place."""
+
+    def __init__(self, model: pin.Model, ee_frame: str = EE_FRAME) -> None:
+        if model.nv != NV:
+            raise ValueError(f"expected a {NV}-joint arm, the URDF has {model.nv}")
+        self.model = model
+        self.data = model.createData()
+        self.ee_id = model.getFrameId(ee_frame)
+        self.link_ids = tuple(model.getFrameId(n) for n in LINK_NAMES)
+        self.terms = TaskTerms()
+        self._lower = np.tril_indices(NV, -1)
+
+    @classmethod
+    def from_urdf(cls, urdf: Path = ARM_URDF) -> ArmModel:
+        return cls(pin.buildModelFromUrdf(str(urdf)))
+
+    # ---------------------------------------------------------------- dynamics
+    def update(self, q: np.ndarray, v: np.ndarray, *, rates: bool = True) -> TaskTerms:
+        """Compute the terms at (q, v), shapes (7,), (7,); returns the shared TaskTerms.
+
+        Always: x, xd, J, M, Minv, g, Lambda, J_M+, eta. With `rates` also C, J_dot,
+        mu_full, Gamma and Lambda_dot (the nonlinear nominal model needs them; the
+        lumped observer and the no-observer baseline do not, so they skip the cost).
+        """
+        m, d, t = self.model, self.data, self.terms
+        t.q[:] = q
+        t.v[:] = v
+        if rates:
+            pin.computeJointJacobiansTimeVariation(m, d, q, v)  # runs forwardKinematics too
+        else:
+            pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        J = pin.getFrameJacobian(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
+        t.J[:] = J
+        t.x[:] = d.oMf[self.ee_id].translation
+        np.dot(J, v, out=t.xd)
+
+        pin.crba(m, d, q)  # upper triangle only
+        t.M[:] = d.M
+        t.M[self._lower] = t.M.T[self._lower]
+        pin.computeMinverse(m, d, q)  # upper triangle only
+        t.Minv[:] = d.Minv
+        t.Minv[self._lower] = t.Minv.T[self._lower]
+        t.g[:] = pin.computeGeneralizedGravity(m, d, q)
+
+        Y = t.Minv @ J.T  # M^-1 J^T (7x3)
+        t.Lambda[:] = inv3_spd(J @ Y)
+        np.dot(Y, t.Lambda, out=t.JMpinv)
+        JMT = t.JMpinv.T
+        np.dot(JMT, t.g, out=t.eta)
+        if rates:
+            Jdot = pin.getFrameJacobianTimeVariation(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
+            t.Jdot[:] = Jdot
+            t.C[:] = pin.computeCoriolisMatrix(m, d, q, v)
+            t.mu_full[:] = JMT @ (t.C @ v) - t.Lambda @ (Jdot @ v)
+            t.Gamma[:] = JMT @ (t.C - t.M @ t.JMpinv @ Jdot) @ t.JMpinv
+            JdY = Jdot @ Y
+            Adot = JdY + JdY.T - Y.T @ (t.C + t.C.T) @ Y  # M_dot = C + C^T
+            t.Lambda_dot[:] = -t.Lambda @ Adot @ t.Lambda
+        return t
+
+    def null_projector_T(self) -> np.ndarray:
+        """N^T = I - J^T J_M+^T of eq. (12) at the last `update` (7x7, a new array)."""
+        t = self.terms
+        return np.eye(NV) - t.J.T @ t.JMpinv.T
+
+    # ---------------------------------------------------------------- kinematics
+    def ee_position(self, q: np.ndarray) -> np.ndarray:
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf[self.ee_id].translation.copy()
+
+    def link_poses(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """World (position, rotation matrix) of each link frame, link1..link7."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return [
+            (self.data.oMf[i].translation.copy(), self.data.oMf[i].rotation.copy())
+            for i in self.link_ids
+        ]
+
+    def point_jacobian(self, q: np.ndarray, link: int, point_world: np.ndarray) -> np.ndarray:
+        """3x7 Jacobian of a point fixed to `link` (1..7) given in world coordinates.
+
+        Expects kinematics at q to be current (call after `update` or `link_poses`)."""
+        fid = self.link_ids[link - 1]
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        J6 = pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED)
+        r = point_world - self.data.oMf[fid].translation
+        # v_point = v_origin + w x r = Jv - r x Jw
+        return J6[:3] - np.cross(r, J6[3:].T).T
+
+    def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        return pin.rnea(self.model, self.data, q, v, a).copy()
+

@@ -1,0 +1,223 @@
+"""The physical arm: PyBullet, headless, torque-controlled, stepped at 1 kHz.
+
+The only module that imports pybullet.
+
+- PyBullet's default velocity motors are turned into *Coulomb friction*: a velocity
+  motor with target 0 and a force cap F_c is solved by the constraint solver, so it
+  sticks below F_c and slides at F_c above it, with no chatter and no regularisation.
+- Viscous friction -b v is added to the commanded torque each step.
+- PyBullet's own link damping (linear 0.04, angular 0.04 by default) and joint damping
+  are zeroed, so the plant's dissipation is exactly the friction above.
+- The friction is in the plant only; the controller's model does not know it.
+- Pushes are world-frame forces at a point on a link, re-applied every step (PyBullet
+  clears external forces after each step).
+- Ground truth, every step: every external force on the arm (pushes and contacts, with
+  link and world application point), and the friction torque actually applied. The
+  runtime maps the forces to joint torques with the model's point Jacobians. (Asked for
+  a point given relative to the link's COM, PyBullet 3.2.7's calculateJacobian returned
+  the Jacobian of the link-frame origin on this URDF; finite differences disagree with
+  it, so it is not used.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from app.paths import ARM_URDF
+from app.scenario import Friction, Noise, Obstacle
+
+DT = 1e-3  # s, the plant and control period (1 kHz)
+GRAVITY = 9.81  # m/s^2
+NV = 7
+OBSTACLE_RGBA = (0.85, 0.45, 0.2, 1.0)
+FLOOR_Z = 0.0  # m; dropped obstacles come to rest here
+
+
+@dataclass(slots=True)
+class PushForce:
+    link: int  # 1..7
+    force: np.ndarray  # (3,) N, world
+    point: np.ndarray  # (3,) m, link frame (PyBullet's link frame = the URDF link frame)
+    end_tick: int  # last tick (exclusive) it is applied
+    tag: str = ""  # who made it ("scenario", "gui", "drag")
+
+
+class Plant:
+    """A PyBullet world with the arm, a floor and obstacles."""
+
+    def __init__(self, *, friction: Friction, noise: Noise, seed: int,
+                 torque_limit: float = 0.0, urdf: str = str(ARM_URDF)) -> None:
+        self.client = pb.connect(pb.DIRECT)
+        c = self.client
+        pb.setTimeStep(DT, physicsClientId=c)
+        pb.setGravity(0.0, 0.0, -GRAVITY, physicsClientId=c)
+        self.robot = pb.loadURDF(urdf, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                 physicsClientId=c)
+        names = {pb.getJointInfo(self.robot, i, physicsClientId=c)[1].decode(): i
+                 for i in range(pb.getNumJoints(self.robot, physicsClientId=c))}
+        self.joints = [names[f"joint{i}"] for i in range(1, NV + 1)]
+        # PyBullet link index == index of the joint whose child it is
+        self.link_index = {i + 1: j for i, j in enumerate(self.joints)}
+        self._link_of_index = {j: i + 1 for i, j in enumerate(self.joints)}
+        for j in range(-1, pb.getNumJoints(self.robot, physicsClientId=c)):
+            pb.changeDynamics(self.robot, j, linearDamping=0.0, angularDamping=0.0,
+                              jointDamping=0.0, physicsClientId=c)
+        self.com_local = np.array([pb.getDynamicsInfo(self.robot, j, physicsClientId=c)[3]
+                                   for j in self.joints])
+        plane = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        self.floor = pb.createMultiBody(0.0, plane, basePosition=(0, 0, FLOOR_Z), physicsClientId=c)
+        self.friction = friction
+        self.torque_limit = torque_limit
+        self.noise = noise
+        self.rng = np.random.default_rng(seed)
+        self.pushes: list[PushForce] = []
+        self.obstacles: dict[int, Obstacle] = {}
+        self.tick = 0
+        # ground truth of the last step: every external force on the arm, as
+        # (link 1..7, application point world m, force on the arm world N)
+        self.wrenches: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.tau_fric = np.zeros(NV)  # friction torque applied on the joints
+        self.tau_applied = np.zeros(NV)  # actuator torque after limits
+        self._q = np.zeros(NV)
+        self._v = np.zeros(NV)
+        self._zeros7 = [0.0] * NV
+        self.set_friction(friction)
+
+    # ------------------------------------------------------------ configuration
+    def set_friction(self, friction: Friction) -> None:
+        self.friction = friction
+        pb.setJointMotorControlArray(self.robot, self.joints, pb.VELOCITY_CONTROL,
+                                     targetVelocities=self._zeros7,
+                                     forces=[friction.coulomb] * NV, physicsClientId=self.client)
+
+    def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        vv = np.zeros(NV) if v is None else v
+        for i, j in enumerate(self.joints):
+            pb.resetJointState(self.robot, j, float(q[i]), float(vv[i]), physicsClientId=self.client)
+        self.clear_obstacles()
+        self.pushes.clear()
+        self.tick = 0
+        self.wrenches.clear()
+        self.tau_fric[:] = 0.0
+        self.tau_applied[:] = 0.0
+        self._read()
+
+    # ------------------------------------------------------------ perturbations
+    def add_push(self, link: int, force: np.ndarray, duration_s: float,
+                 point: np.ndarray | None = None, tag: str = "") -> PushForce:
+        if not 1 <= link <= NV:
+            raise ValueError(f"link must be 1..{NV}, got {link}")
+        pt = self.com_local[link - 1].copy() if point is None else np.asarray(point, float)
+        p = PushForce(link, np.asarray(force, float).copy(), pt,
+                      self.tick + max(1, round(duration_s / DT)), tag)
+        self.pushes.append(p)
+        return p
+
+    def add_obstacle(self, ob: Obstacle) -> int:
+        c = self.client
+        if ob.shape == "sphere":
+            col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=ob.size[0], physicsClientId=c)
+            vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=ob.size[0], rgbaColor=OBSTACLE_RGBA,
+                                       physicsClientId=c)
+        else:
+            half = [s / 2 for s in ob.size]
+            col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=c)
+            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=OBSTACLE_RGBA,
+                                       physicsClientId=c)
+        body = pb.createMultiBody(ob.mass, col, vis, basePosition=ob.position, physicsClientId=c)
+        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        if ob.mass > 0:
+            pb.resetBaseVelocity(body, ob.velocity, physicsClientId=c)
+        self.obstacles[body] = ob
+        return body
+
+    def clear_obstacles(self) -> None:
+        for body in self.obstacles:
+            pb.removeBody(body, physicsClientId=self.client)
+        self.obstacles.clear()
+
+    def obstacle_poses(self) -> list[tuple[int, Obstacle, np.ndarray, np.ndarray]]:
+        """(body id, spec, position, quaternion xyzw) of every obstacle."""
+        out = []
+        for body, ob in self.obstacles.items():
+            pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            out.append((body, ob, np.array(pos), np.array(orn)))
+        return out
+
+    # ------------------------------------------------------------ stepping
+    def _read(self) -> None:
+        states = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
+        for i, s in enumerate(states):
+            self._q[i] = s[0]
+            self._v[i] = s[1]
+            self.tau_fric[i] = s[3]
+
+    @property
+    def q(self) -> np.ndarray:
+        """True joint positions (7,), rad (a view; copy to keep)."""
+        return self._q
+
+    @property
+    def v(self) -> np.ndarray:
+        """True joint velocities (7,), rad/s (a view; copy to keep)."""
+        return self._v
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the joint sensors report: true state plus the seeded noise zeta."""
+        q, v = self._q.copy(), self._v.copy()
+        if self.noise.q_std > 0.0:
+            q += self.rng.normal(0.0, self.noise.q_std, NV)
+        if self.noise.v_std > 0.0:
+            v += self.rng.normal(0.0, self.noise.v_std, NV)
+        return q, v
+
+    def step(self, tau: np.ndarray) -> None:
+        """Apply actuator torque `tau` (7,) for one period and advance the world."""
+        c = self.client
+        if self.torque_limit > 0.0:
+            np.clip(tau, -self.torque_limit, self.torque_limit, out=self.tau_applied)
+        else:
+            self.tau_applied[:] = tau
+        viscous = -self.friction.viscous * self._v
+        total = self.tau_applied + viscous
+        pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
+                                     forces=total.tolist(), physicsClientId=c)
+        self.wrenches.clear()
+        if self.pushes:
+            self.pushes = [p for p in self.pushes if p.end_tick > self.tick]
+            for p in self.pushes:
+                self._apply_push(p)
+        pb.stepSimulation(physicsClientId=c)
+        self.tick += 1
+        self._read()  # stores the Coulomb (motor) torque of this step in tau_fric
+        self.tau_fric += viscous
+        if self.obstacles:
+            self._read_contacts()
+
+    def _apply_push(self, p: PushForce) -> None:
+        c = self.client
+        li = self.link_index[p.link]
+        state = pb.getLinkState(self.robot, li, computeForwardKinematics=True, physicsClientId=c)
+        pos, orn = np.array(state[4]), state[5]  # URDF link frame in world
+        R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        point_world = pos + R @ p.point
+        pb.applyExternalForce(self.robot, li, p.force.tolist(), point_world.tolist(),
+                              pb.WORLD_FRAME, physicsClientId=c)
+        self.wrenches.append((p.link, point_world, p.force.copy()))
+
+    def _read_contacts(self) -> None:
+        """Append the contact forces on the arm in the step just taken to `wrenches`."""
+        for cp in pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client):
+            link = self._link_of_index.get(cp[3])
+            if link is None:
+                continue  # the torso is fixed: contacts on it load no joint
+            # force on A (the arm): normal along contactNormalOnB (B -> A), plus friction
+            f = cp[9] * np.array(cp[7]) + cp[10] * np.array(cp[11]) + cp[12] * np.array(cp[13])
+            self.wrenches.append((link, np.array(cp[5]), f))
+
+    def close(self) -> None:
+        if pb.isConnected(self.client):
+            pb.disconnect(self.client)

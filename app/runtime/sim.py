@@ -1,0 +1,225 @@
+"""One simulated arm under control: plant -> measurement -> model -> observer -> law -> plant.
+
+`Simulation.tick()` advances exactly one 1 kHz period. It imports neither pybullet nor
+viser directly; the plant and the model are objects it owns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from app.control.laws import ReachingLaw, RegulationLaw
+from app.control.observer import LumpedParams, TaskDOB
+from app.model import NV, ArmModel, TaskTerms
+from app.plant import DT, Plant
+from app.scenario import Controller, Friction, Lumped, Noise, ObserverMode, Obstacle, Scenario
+
+MAX_JOINT_SPEED = 60.0  # rad/s: beyond this the simulation is declared unstable
+
+
+class SimulationUnstable(RuntimeError):
+    """The state became NaN or ran away; the message says which and when."""
+
+    def __init__(self, tick: int, reason: str) -> None:
+        super().__init__(f"simulation unstable at t = {tick * DT:.3f} s: {reason}")
+        self.tick = tick
+        self.reason = reason
+
+
+@dataclass(slots=True)
+class TickOutput:
+    """What one tick produced (arrays owned by the Simulation; copy to keep)."""
+
+    t: float
+    q: np.ndarray  # (7,) true joint positions after the step, rad
+    v: np.ndarray  # (7,) true joint velocities after the step, rad/s
+    tau: np.ndarray  # (7,) actuator torque applied, N m
+    x: np.ndarray  # (3,) end-effector position at the start of the tick (measured), m
+    x_ref: np.ndarray  # (3,) m
+    f_hat: np.ndarray  # (3,) observer estimate f_hat_d, N (eta when the observer is off)
+    f_ext: np.ndarray  # (3,) ground truth J_M+^T tau_e of the step, N (paper sign)
+    eta: np.ndarray  # (3,) model task-space gravity, N
+
+
+class Simulation:
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.model = ArmModel.from_urdf()
+        self.plant = Plant(friction=scenario.friction, noise=scenario.noise, seed=scenario.seed,
+                           torque_limit=scenario.robot.torque_limit)
+        self.q0 = np.deg2rad(np.array(scenario.robot.q0_deg, float))
+        c = scenario.controller
+        self.mode: ObserverMode = c.observer
+        self.law = RegulationLaw(K=np.array(c.K), B=np.array(c.B), null_damping=c.null_damping,
+                                 null_stiffness=c.null_stiffness, q_home=self.q0)
+        r = scenario.reaching
+        self.reach = ReachingLaw(C=np.array(r.C), f=np.array(r.f), k=r.k, tau=np.array(r.tau), dt=DT)
+        self.dob = TaskDOB(kind="lumped" if c.observer == "lumped" else "nonlinear",
+                           cutoff_hz=c.cutoff_hz, dt=DT, lumped=_lumped(scenario.lumped),
+                           coriolis=c.coriolis)
+        self.task = scenario.mode
+        self.x_ref = np.zeros(3)
+        self.tick_count = 0
+        self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
+        self._events: list[tuple[int, int, object]] = []
+        self.out = TickOutput(0.0, np.zeros(NV), np.zeros(NV), np.zeros(NV), np.zeros(3),
+                              np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def reset(self, scenario: Scenario | None = None) -> None:
+        """Back to q0 at rest, the scenario's perturbations re-armed, observers at steady state."""
+        if scenario is not None and scenario != self.scenario:
+            self.close()
+            self.__init__(scenario)  # type: ignore[misc]  # a new scenario rebuilds everything
+            return
+        s = self.scenario
+        self.plant.reset(self.q0)
+        self.tick_count = 0
+        t = self.model.update(self.q0, np.zeros(NV), rates=True)
+        self.x_ref = t.x.copy()
+        self.reach.start(t.x, np.array(s.reaching.target))
+        # At rest at q0 the disturbance is gravity's task image: start the observer there.
+        self.dob.reset(t.eta, t)
+        self._events = sorted(
+            [(round(p.start / DT), i, p) for i, p in enumerate(s.push)]
+            + [(round(o.start / DT), 1000 + i, o) for i, o in enumerate(s.obstacle)],
+            key=lambda e: (e[0], e[1]))
+        self.out.x[:] = t.x
+        self.out.x_ref[:] = self.x_ref
+        self.out.f_hat[:] = t.eta
+        self.out.eta[:] = t.eta
+        self.out.q[:] = self.q0
+        self.out.v[:] = 0.0
+
+    # ------------------------------------------------------------------ live changes
+    def set_observer(self, mode: ObserverMode) -> None:
+        if mode == self.mode:
+            return
+        t = self._terms_now()
+        y = t.eta.copy() if self.mode == "off" else self.dob.estimate().copy()
+        if mode != "off":
+            self.dob.kind = mode
+            self.dob.reset(y, t)
+        self.mode = mode
+
+    def set_cutoff(self, cutoff_hz: float) -> None:
+        self.dob.retune(self._terms_now(), cutoff_hz=cutoff_hz)
+
+    def set_lumped(self, lumped: Lumped) -> None:
+        self.dob.retune(self._terms_now(), lumped=_lumped(lumped))
+        self.scenario = replace(self.scenario, lumped=lumped)
+
+    def set_gains(self, K: np.ndarray, B: np.ndarray) -> None:
+        self.law.K[:] = K
+        self.law.B[:] = B
+
+    def set_null(self, damping: float, stiffness: float | None = None) -> None:
+        self.law.null_damping = damping
+        if stiffness is not None:
+            self.law.null_stiffness = stiffness
+
+    def set_friction(self, friction: Friction) -> None:
+        self.plant.set_friction(friction)
+
+    def set_noise(self, noise: Noise) -> None:
+        self.plant.noise = noise
+
+    def set_controller(self, c: Controller) -> None:
+        self.set_gains(np.array(c.K), np.array(c.B))
+        self.set_null(c.null_damping, c.null_stiffness)
+        self.dob.retune(self._terms_now(), cutoff_hz=c.cutoff_hz, coriolis=c.coriolis)
+        self.set_observer(c.observer)
+
+    def set_task(self, task: str, target: np.ndarray | None = None) -> None:
+        """Switch regulation <-> reaching; reaching (re)starts toward `target`."""
+        t = self._terms_now()
+        if task == "regulation":
+            self.x_ref = t.x.copy()
+        else:
+            tgt = np.array(self.scenario.reaching.target) if target is None else np.asarray(target, float)
+            self.reach.start(t.x, tgt)
+        self.task = "reaching" if task == "reaching" else "regulation"
+
+    def push(self, link: int, force: np.ndarray, duration_s: float, point: np.ndarray | None = None,
+             tag: str = "gui") -> None:
+        self.plant.add_push(link, force, duration_s, point, tag)
+
+    def add_obstacle(self, ob: Obstacle) -> int:
+        return self.plant.add_obstacle(ob)
+
+    def _terms_now(self) -> TaskTerms:
+        q, v = self.plant.q.copy(), self.plant.v.copy()
+        return self.model.update(q, v, rates=True)
+
+    # ------------------------------------------------------------------ the loop
+    @property
+    def time(self) -> float:
+        return self.tick_count * DT
+
+    def _fire_events(self) -> None:
+        while self._events and self._events[0][0] <= self.tick_count:
+            _, _, ev = self._events.pop(0)
+            if isinstance(ev, Obstacle):
+                self.plant.add_obstacle(ev)
+            else:
+                self.plant.add_push(ev.link, np.array(ev.force), ev.duration,  # type: ignore[attr-defined]
+                                    None if ev.point is None else np.array(ev.point),  # type: ignore[attr-defined]
+                                    "scenario")
+
+    def tick(self) -> TickOutput:
+        """Advance one period; raises SimulationUnstable (state left as it was found)."""
+        if self._events:
+            self._fire_events()
+        plant, o = self.plant, self.out
+        q, v = plant.measure()
+        t = self.model.update(q, v, rates=self.mode == "nonlinear")
+        o.x[:] = t.x
+        f_hat = t.eta if self.mode == "off" else self.dob.estimate()
+        if self.task == "reaching":
+            tau, f = self.reach.torque(t, f_hat)
+            o.x_ref[:] = self.reach.target
+        else:
+            tau, f = self.law.torque(t, self.x_ref, f_hat)
+            o.x_ref[:] = self.x_ref
+        o.f_hat[:] = f_hat
+        o.eta[:] = t.eta
+        if not np.isfinite(tau).all():
+            raise SimulationUnstable(self.tick_count, "the commanded torque is not finite")
+        if self.mode != "off":
+            self.dob.update(f, t)
+        plant.step(tau)
+        self.tick_count += 1
+        o.t = self.tick_count * DT
+        o.q[:] = plant.q
+        o.v[:] = plant.v
+        o.tau[:] = plant.tau_applied
+        if plant.wrenches:
+            self.tau_ext[:] = self._external_torque(plant.wrenches)
+            np.dot(t.JMpinv.T, self.tau_ext, out=o.f_ext)
+        elif self.tau_ext.any():
+            self.tau_ext[:] = 0.0
+            o.f_ext[:] = 0.0
+        vmax = float(np.abs(plant.v).max())
+        if not math.isfinite(vmax) or vmax > MAX_JOINT_SPEED:
+            raise SimulationUnstable(self.tick_count, f"joint speed {vmax:.3g} rad/s exceeds "
+                                                      f"{MAX_JOINT_SPEED:g} rad/s")
+        return o
+
+    def _external_torque(self, wrenches: list[tuple[int, np.ndarray, np.ndarray]]) -> np.ndarray:
+        """tau_e of eq. (1), the paper's sign (a load): -sum J_p^T F at the true q."""
+        tau = np.zeros(NV)
+        q = self.plant.q
+        for link, point, force in wrenches:
+            tau -= self.model.point_jacobian(q, link, point).T @ force
+        return tau
+
+    def close(self) -> None:
+        self.plant.close()
+
+
+def _lumped(lp: Lumped) -> LumpedParams:
+    return LumpedParams(mass=np.array(lp.mass, float), damping=np.array(lp.damping, float))
