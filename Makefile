@@ -1,29 +1,40 @@
 # One entry point for setting up, testing and running; every target installs what it needs.
+# On a fresh Debian machine, as root: `make test` creates the venv, installs the package with
+# its dev tools from PyPI, installs Debian's chromium if missing, then runs ruff, pyright, pytest.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+CHROMIUM := /usr/bin/chromium
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+
+# Playwright drives Debian's Chromium (tests/browser_util.py); it must never fetch its own.
+export PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD := 1
 
 .PHONY: setup test lint serve bench reproduce chromium
 
 $(STAMP): pyproject.toml
+	@$(PY) -c 'import sys; assert sys.version_info >= (3, 11), f"need Python >= 3.11, $(PY) is {sys.version.split()[0]}"'
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
 setup: $(STAMP)
 
-# Debian's Chromium for the browser tests (Playwright drives it; it downloads no browser).
+# Debian's Chromium for the browser tests (with its recommends: fonts, Mesa, as tested here).
 chromium:
-	@command -v chromium >/dev/null 2>&1 || { \
-	  echo "installing Debian's chromium (needs root)"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+	@test -x $(CHROMIUM) || { \
+	  echo "installing Debian's chromium"; \
+	  $(SUDO) apt-get update -qq && \
+	  $(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+	@test -x $(CHROMIUM) || { echo "$(CHROMIUM) still missing"; exit 1; }
 
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/pyright
 
+# pytest's exit code 5 (no tests collected) fails this target like any other failure.
 test: setup chromium lint
 	$(BIN)/pytest -q
 
