@@ -1,0 +1,68 @@
+"""`tsdob serve`: the browser app. Prints its URL and serves until Ctrl-C."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from app.runtime.loop import Runner
+from app.scenario import OBSERVER_MODES, Scenario, ScenarioError, load
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tsdob serve", description=__doc__)
+    p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.add_argument("--scenario", type=Path, help="scenario TOML to start with (default: the paper's set-up)")
+    p.add_argument("--twin", choices=OBSERVER_MODES, help="add a see-through twin arm on this observer")
+    p.add_argument("--record", type=Path, help="record the session to this .mcap file")
+    p.add_argument("--verbose", action="store_true", help="viser's connection log")
+    return p
+
+
+def _recorder(path: Path, scenario: Scenario) -> Any:
+    from app.recording import Recorder  # type: ignore[attr-defined]
+
+    return Recorder.open(path, scenario, {"source": "tsdob serve"})
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = load(args.scenario) if args.scenario else Scenario()
+    except ScenarioError as e:
+        print(f"tsdob serve: {e}", file=sys.stderr)
+        return 2
+    from dataclasses import replace
+
+    twin = replace(scenario.controller, observer=args.twin) if args.twin else None
+    recorder = None
+    if args.record:
+        try:
+            recorder = _recorder(args.record, scenario)
+        except ImportError as e:
+            print(f"tsdob serve: recording is not available: {e}", file=sys.stderr)
+            return 2
+    runner = Runner(scenario, twin=twin, recorder=recorder)
+    from app.server.app import serve
+
+    app = serve(runner, host=args.host, port=args.port, verbose=args.verbose)
+    shown = "127.0.0.1" if args.host in ("127.0.0.1", "localhost") else args.host
+    print(f"tsdob serve: open http://{shown}:{args.port} in a browser (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.stop()
+        app.server.stop()
+        runner.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
