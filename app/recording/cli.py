@@ -1,0 +1,181 @@
+"""`tsdob run | replay | resim | export`: argv[0] names the command.
+
+Exit status: 0 done; 1 the simulation went unstable (run) or the re-simulation differs
+(resim); 2 bad input (a one-line message on stderr, no traceback, no partial output).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime as _dt
+import sys
+import time
+from pathlib import Path
+
+from app.paths import RECORDINGS
+
+from .reader import Recording, RecordingError, load
+
+DEFAULT = "<default>"  # --record without a path
+
+
+class _Usage(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # type: ignore[override]  # one line, exit 2
+        raise _Usage(f"{self.prog}: {message}")
+
+
+def default_path(scenario_path: str) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return RECORDINGS / f"{Path(scenario_path).stem}-{stamp}.mcap"
+
+
+def _load(path: str, salvage: bool) -> Recording:
+    rec = load(path, salvage=salvage)
+    if rec.problem:
+        print(f"warning: {path}: {rec.problem}; using the {rec.n} ticks that survived", file=sys.stderr)
+    return rec
+
+
+def cmd_run(argv: list[str]) -> int:
+    ap = _Parser(prog="tsdob run", description="Run a scenario headless, optionally recording it.")
+    ap.add_argument("--scenario", required=True, help="scenario TOML file")
+    ap.add_argument("--record", nargs="?", const=DEFAULT, default=None, metavar="PATH",
+                    help="record to PATH (.mcap); without PATH: recordings/<scenario>-<time>.mcap")
+    ap.add_argument("--duration", type=float, default=None, help="s (default: the scenario's)")
+    ap.add_argument("--progress-ticks", type=int, default=1000, help="progress line every N ticks")
+    a = ap.parse_args(argv)
+    from app.plant import DT
+    from app.runtime.sim import Simulation, SimulationUnstable
+    from app.scenario import ScenarioError
+    from app.scenario import load as load_scenario
+
+    from .writer import Recorder
+
+    try:
+        scenario = load_scenario(a.scenario)
+    except ScenarioError as e:
+        raise RecordingError(str(e)) from None
+    duration = scenario.duration if a.duration is None else a.duration
+    if not duration > 0:
+        raise _Usage(f"tsdob run: --duration must be > 0, got {duration}")
+    n = round(duration / DT)
+    sim = Simulation(scenario)
+    rec = None
+    if a.record is not None:
+        path = default_path(a.scenario) if a.record == DEFAULT else Path(a.record)
+        rec = Recorder.open(path, scenario, {"command": "run", "duration": duration})
+    status = 0
+    reason = "closed"
+    t0 = time.perf_counter()
+    every = max(1, a.progress_ticks)
+    try:
+        for k in range(n):
+            out = sim.tick()
+            if rec is not None:
+                rec.record_tick(out, sim)
+            if (k + 1) % every == 0:
+                rt = (k + 1) * DT / max(time.perf_counter() - t0, 1e-9)
+                print(f"tick {k + 1}/{n} t = {(k + 1) * DT:.3f} s ({rt:.2f}x real time)",
+                      file=sys.stderr, flush=True)
+    except SimulationUnstable as e:
+        print(f"tsdob run: {e}", file=sys.stderr)
+        status, reason = 1, f"unstable: {e}"
+    except KeyboardInterrupt:
+        status, reason = 130, "interrupted"
+    finally:
+        if rec is not None:
+            rec.close(reason)
+        sim.close()
+    wall = time.perf_counter() - t0
+    print(f"ran {sim.tick_count} ticks ({sim.tick_count * DT:.3f} s) in {wall:.2f} s "
+          f"({sim.tick_count / max(wall, 1e-9):.0f} ticks/s)")
+    if rec is not None:
+        print(f"recorded {rec.ticks} ticks to {rec.path} ({rec.path.stat().st_size / 1e6:.2f} MB)")
+    return status
+
+
+def cmd_resim(argv: list[str]) -> int:
+    ap = _Parser(prog="tsdob resim", description="Re-simulate a recording and report differences.")
+    ap.add_argument("path")
+    ap.add_argument("--salvage", action="store_true", help="accept a truncated (crashed) recording")
+    a = ap.parse_args(argv)
+    from .resim import report, resimulate
+
+    rec = _load(a.path, a.salvage)
+    r = resimulate(rec)
+    print(report(r, rec))
+    return 0 if r.identical else 1
+
+
+def cmd_export(argv: list[str]) -> int:
+    ap = _Parser(prog="tsdob export", description="Export a recording.")
+    ap.add_argument("path")
+    ap.add_argument("--viser", metavar="OUT.viser", help="3-D playback file for viser's static client")
+    ap.add_argument("--csv", metavar="OUT_DIR", help="one CSV per signal group")
+    ap.add_argument("--fps", type=float, default=30.0, help="frames per second in the .viser file")
+    ap.add_argument("--salvage", action="store_true", help="accept a truncated (crashed) recording")
+    a = ap.parse_args(argv)
+    if not a.viser and not a.csv:
+        raise _Usage("tsdob export: give --viser OUT.viser and/or --csv OUT_DIR")
+    for out in (a.viser, a.csv):
+        if out and Path(out).exists():
+            raise RecordingError(f"{out}: already exists; export never overwrites")
+    rec = _load(a.path, a.salvage)
+    if a.csv:
+        from .export import write_csv
+
+        files = write_csv(rec, Path(a.csv))
+        print(f"wrote {len(files)} files to {a.csv}")
+    if a.viser:
+        from .replay import export_viser
+
+        size = export_viser(rec, Path(a.viser), a.fps)
+        print(f"wrote {a.viser} ({size / 1e6:.2f} MB); open it with viser's static client, "
+              f"see docs/RECORDING.md")
+    return 0
+
+
+def cmd_replay(argv: list[str]) -> int:
+    ap = _Parser(prog="tsdob replay", description="Play a recording back in the browser.")
+    ap.add_argument("path")
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--salvage", action="store_true", help="accept a truncated (crashed) recording")
+    a = ap.parse_args(argv)
+    rec = _load(a.path, a.salvage)
+    from .replay import serve
+
+    server, player = serve(rec, a.host, a.port)
+    print(f"replaying {a.path} ({rec.duration:.3f} s) at http://{a.host}:{server.get_port()}", flush=True)
+    try:
+        player.run_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "replay": cmd_replay, "resim": cmd_resim, "export": cmd_export}
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] not in COMMANDS:
+        print(f"tsdob: recording commands are {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    name, rest = argv[0], argv[1:]
+    if rest and rest[0] in ("-h", "--help"):
+        with contextlib.suppress(SystemExit):
+            COMMANDS[name](["--help"])
+        return 0
+    try:
+        return COMMANDS[name](rest)
+    except (RecordingError, _Usage) as e:
+        msg = " ".join(str(e).split())  # one line, whatever the cause carried
+        print(f"tsdob {name}: error: {msg}", file=sys.stderr)
+        return 2

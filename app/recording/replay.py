@@ -1,0 +1,241 @@
+"""Playback of a recording with viser: the browser app (`tsdob replay`) and the shareable
+``.viser`` file (`tsdob export --viser`). Both draw the same `ReplayScene`.
+
+The scene: the arm's meshes placed by `ArmModel.link_poses` at the recorded q, the hand's
+trace, the reference, the estimated (blue) and true (red) external force at the hand
+(`FORCE_SCALE` m per N) and the obstacles at their recorded poses.
+"""
+
+from __future__ import annotations
+
+import bisect
+import os
+import socket
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+import viser
+import viser.transforms as vtf
+import viser.uplot
+
+from app.model import ArmModel
+from app.paths import ASSETS
+
+from .reader import Recording, RecordingError
+
+MESHES = ASSETS / "arm7" / "meshes"
+LINKS = tuple(f"link{i}" for i in range(1, 8))
+TORSO_POSITION = (0.0, 0.0, 1.0)  # the URDF's fixed mount
+ARM_COLOR = (170, 175, 185)
+FORCE_SCALE = 0.02  # m of arrow per N
+TRACE_S = 3.0  # s of hand trace shown behind the current time
+PLOT_WINDOW_S = 4.0  # s of history in the plots
+PLOT_POINTS = 400  # points per plotted series (decimated)
+PUBLISH_HZ = 30.0  # scene updates per second while playing
+SPEEDS = ("0.1", "0.25", "0.5", "1", "2", "4")
+
+
+class ReplayScene:
+    """Scene nodes for one recording; `show(k)` poses them as at recorded tick k."""
+
+    def __init__(self, server: viser.ViserServer, rec: Recording) -> None:
+        if rec.n == 0:
+            raise RecordingError(f"{rec.path}: no ticks to play back")
+        self.server = server
+        self.rec = rec
+        self.model = ArmModel.from_urdf()
+        sc = server.scene
+        sc.set_up_direction("+z")
+        sc.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1)
+        torso = trimesh.load(MESHES / "torso.obj", force="mesh")
+        sc.add_mesh_simple("/arm7/torso", torso.vertices, torso.faces, color=ARM_COLOR,  # type: ignore[attr-defined]
+                           position=TORSO_POSITION)
+        self.links = []
+        for name in LINKS:
+            m = trimesh.load(MESHES / f"{name}.obj", force="mesh")
+            self.links.append(sc.add_mesh_simple(f"/arm7/{name}", m.vertices, m.faces,  # type: ignore[attr-defined]
+                                                 color=ARM_COLOR))
+        self.ee = sc.add_icosphere("/markers/ee", radius=0.018, color=(240, 60, 60))
+        self.ref = sc.add_icosphere("/markers/ref", radius=0.012, color=(60, 200, 90), opacity=0.7)
+        self.trace = sc.add_line_segments("/markers/trace", np.zeros((1, 2, 3), np.float32),
+                                          colors=(240, 90, 90), thickness=0.004)
+        self.forces = sc.add_arrows("/forces/hand", np.zeros((2, 2, 3), np.float32),
+                                    colors=np.array([[60, 110, 240], [230, 40, 40]], np.uint8),
+                                    shaft_radius=0.005, head_radius=0.012, head_length=0.025)
+        self._obstacle_handles: dict[int, Any] = {}
+        self._obstacle_seqs = [int(m["seq"]) for m in rec.obstacles]
+
+    def show(self, k: int) -> None:
+        rec = self.rec
+        k = int(np.clip(k, 0, rec.n - 1))
+        for h, (p, R) in zip(self.links, self.model.link_poses(rec.q[k]), strict=True):
+            h.position = p
+            h.wxyz = vtf.SO3.from_matrix(R).wxyz
+        x = rec.x[k]
+        self.ee.position = x
+        self.ref.position = rec.x_ref[k]
+        k0 = max(0, k - int(TRACE_S * 1000))
+        pts = rec.x[k0:k + 1:10]
+        if len(pts) >= 2:
+            self.trace.points = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
+        arrows = np.stack([np.stack([x, x + FORCE_SCALE * rec.f_hat[k]]),
+                           np.stack([x, x + FORCE_SCALE * rec.f_ext[k]])])
+        self.forces.points = arrows.astype(np.float32)
+        self._show_obstacles(k)
+
+    def _show_obstacles(self, k: int) -> None:
+        i = bisect.bisect_right(self._obstacle_seqs, k) - 1
+        current = self.rec.obstacles[i]["obstacles"] if i >= 0 else []
+        seen = set()
+        for ob in current:
+            body = int(ob["body"])
+            seen.add(body)
+            h = self._obstacle_handles.get(body)
+            if h is None:
+                name = f"/obstacles/{body}"
+                if ob["shape"] == "sphere":
+                    h = self.server.scene.add_icosphere(name, radius=ob["size"][0], color=(220, 120, 50))
+                else:
+                    h = self.server.scene.add_box(name, dimensions=tuple(ob["size"]), color=(220, 120, 50))
+                self._obstacle_handles[body] = h
+            qx, qy, qz, qw = ob["q_xyzw"]  # PyBullet order -> viser's wxyz, here only
+            h.position = tuple(ob["p"])
+            h.wxyz = (qw, qx, qy, qz)
+        for body in [b for b in self._obstacle_handles if b not in seen]:
+            self._obstacle_handles.pop(body).remove()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def export_viser(rec: Recording, out: Path, fps: float = 30.0) -> int:
+    """Write a .viser playback file (viser's static client plays it). Returns its size."""
+    out = Path(out)
+    if out.exists():
+        raise RecordingError(f"{out}: already exists; export never overwrites")
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        scene = ReplayScene(server, rec)
+        scene.show(0)
+        ser = server.get_scene_serializer()
+        step = max(1, round(1000.0 / fps))
+        for k in range(0, rec.n, step):
+            scene.show(k)
+            ser.insert_sleep(step / 1000.0)
+        data = ser.serialize()
+    finally:
+        server.stop()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would not be shareable
+        os.link(tmp, out)  # fails if `out` appeared meanwhile: never overwrite
+    finally:
+        os.unlink(tmp)
+    return len(data)
+
+
+class Player:
+    """The replay GUI: timeline slider, play/pause, speed, and the plots, on a viser server."""
+
+    def __init__(self, server: viser.ViserServer, rec: Recording) -> None:
+        self.server = server
+        self.rec = rec
+        self.scene = ReplayScene(server, rec)
+        g = server.gui
+        g.add_markdown(f"**{rec.path.name}** — {rec.duration:.3f} s, seed {rec.seed}"
+                       + ("" if rec.complete else " — *salvaged: not closed by its writer*"))
+        self.timeline = g.add_slider("t (s)", min=0.0, max=rec.duration, step=0.001, initial_value=0.0)
+        self.play = g.add_button("Play / pause")
+        self.speed = g.add_dropdown("speed", SPEEDS, initial_value="1")
+        self.status = g.add_markdown("")
+        self.playing = False
+        self._k = 0
+        self._lock = threading.Lock()
+        self.plot_x = g.add_uplot(self._plot_data(0, "x"), self._series("x (m)"), title="hand x, x_ref",
+                                  aspect=2.0)
+        self.plot_f = g.add_uplot(self._plot_data(0, "f"), self._series("f (N)"), title="f_hat, f_ext",
+                                  aspect=2.0)
+
+        @self.play.on_click
+        def _(_: Any) -> None:
+            self.playing = not self.playing
+
+        @self.timeline.on_update
+        def _(event: Any) -> None:
+            if event.client is not None:  # a user drag, not our own update
+                with self._lock:
+                    self._k = self._tick_of(float(self.timeline.value))
+                self._draw()
+
+        self._draw()
+
+    def _tick_of(self, t: float) -> int:
+        return int(np.clip(np.searchsorted(self.rec.t, t), 0, self.rec.n - 1))
+
+    @staticmethod
+    def _series(label: str) -> tuple[viser.uplot.Series, ...]:
+        names = ("axis 0 (x)", "axis 1 (y)", "axis 2 (z)")
+        colors = ("#d33", "#3a3", "#33d")
+        out = [viser.uplot.Series(label="t (s)")]
+        for n, c in zip(names, colors, strict=True):
+            out.append(viser.uplot.Series(label=f"{label} {n}", stroke=c, width=2))
+            out.append(viser.uplot.Series(label=f"{label} {n} (ref/true)", stroke=c, width=1,
+                                          dash=(4.0, 4.0)))
+        return tuple(out)
+
+    def _plot_data(self, k: int, which: str) -> tuple[np.ndarray, ...]:
+        rec = self.rec
+        k0 = max(0, k - int(PLOT_WINDOW_S * 1000))
+        step = max(1, (k + 1 - k0) // PLOT_POINTS)
+        sl = slice(k0, k + 1, step)
+        a, b = (rec.x, rec.x_ref) if which == "x" else (rec.f_hat, rec.f_ext)
+        cols = [rec.t[sl]]
+        for i in range(3):
+            cols += [a[sl, i], b[sl, i]]
+        return tuple(np.ascontiguousarray(c) for c in cols)
+
+    def _draw(self) -> None:
+        k = self._k
+        with self.server.atomic():
+            self.scene.show(k)
+            self.plot_x.data = self._plot_data(k, "x")
+            self.plot_f.data = self._plot_data(k, "f")
+            self.status.content = (f"t = {self.rec.t[k]:.3f} s, observer "
+                                   f"{('off', 'lumped', 'nonlinear')[int(self.rec.mode[k])]}, "
+                                   f"cut-off {self.rec.cutoff_hz[k]:g} Hz")
+
+    def advance(self, wall_dt: float) -> None:
+        """Move the playhead by wall_dt s of wall time at the chosen speed (tests call this)."""
+        if not self.playing:
+            return
+        with self._lock:
+            step = round(wall_dt * float(self.speed.value) * 1000)
+            self._k = min(self.rec.n - 1, self._k + max(1, step))
+            if self._k == self.rec.n - 1:
+                self.playing = False
+        self.timeline.value = float(self.rec.t[self._k])
+        self._draw()
+
+    def run_forever(self) -> None:
+        last = time.monotonic()
+        while True:
+            time.sleep(1.0 / PUBLISH_HZ)
+            now = time.monotonic()
+            self.advance(now - last)
+            last = now
+
+
+def serve(rec: Recording, host: str, port: int) -> tuple[viser.ViserServer, Player]:
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    return server, Player(server, rec)
