@@ -130,6 +130,10 @@ class TaskDOB:
         self._p = np.zeros(AXES)
         self._h = np.zeros(AXES)
         self._y = np.zeros(AXES)
+        # update() / momentum() buffers (1 kHz)
+        self._u = np.zeros(AXES)
+        self._uo = np.zeros((3, AXES))
+        self._m3 = np.zeros(AXES)
 
     # ---------------------------------------------------------------- nominal model
     def momentum(self, t: TaskTerms, out_p: np.ndarray, out_h: np.ndarray) -> None:
@@ -140,7 +144,7 @@ class TaskDOB:
         else:
             np.dot(t.Lambda, t.xd, out=out_p)
             mu = t.mu_full if self.coriolis == "full" else t.Gamma @ t.xd
-            out_h[:] = mu - t.Lambda_dot @ t.xd
+            np.subtract(mu, np.dot(t.Lambda_dot, t.xd, out=self._m3), out=out_h)
 
     def nominal_force(self, t: TaskTerms, xdd: np.ndarray) -> np.ndarray:
         """R_N x for a given task acceleration (for tests and diagnostics)."""
@@ -159,7 +163,15 @@ class TaskDOB:
         """Feed the commanded task force f (3,) applied from this tick, and the state."""
         self.momentum(t, self._p, self._h)
         q = self.q
-        self.x = q.Ad @ self.x + np.outer(q.B1, f - self._h) - np.outer(q.B2, self._p)
+        # x <- Ad x + B1 (f - h)^T - B2 p^T: the same arithmetic as written, with the
+        # outer products in a buffer; x is a new array each tick (callers may hold the old)
+        uo = self._uo
+        xn = np.dot(q.Ad, self.x)
+        np.multiply(q.B1[:, None], np.subtract(f, self._h, out=self._u)[None, :], out=uo)
+        xn += uo
+        np.multiply(q.B2[:, None], self._p[None, :], out=uo)
+        xn -= uo
+        self.x = xn
 
     def reset(self, y: np.ndarray, t: TaskTerms) -> None:
         """Steady state with output `y` (3,) and the current model's momentum at `t`."""

@@ -84,6 +84,25 @@ def inv3_spd(A: np.ndarray) -> np.ndarray:
     return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) * r
 
 
+def _inv3_spd_into(A: np.ndarray, out: np.ndarray) -> None:
+    """`inv3_spd(A)` written into `out` (3x3), the same arithmetic, no temporaries."""
+    (a, b, c), (_, e, f), (_, _, i) = A.tolist()
+    c00 = e * i - f * f
+    c01 = c * f - b * i
+    c02 = b * f - c * e
+    det = a * c00 + b * c01 + c * c02
+    if not det > 0.0:
+        raise np.linalg.LinAlgError(f"task-space inertia is singular (det J M^-1 J^T = {det:.3g})")
+    r = 1.0 / det
+    c11 = a * i - c * c
+    c12 = b * c - a * f
+    c22 = a * e - b * b
+    c01 *= r
+    c02 *= r
+    c12 *= r
+    out[:] = ((c00 * r, c01, c02), (c01, c11 * r, c12), (c02, c12, c22 * r))
+
+
 class ArmModel:
     """Pinocchio model of the arm; `update(q, v)` fills one `TaskTerms` in place."""
 
@@ -96,6 +115,23 @@ class ArmModel:
         self.link_ids = tuple(model.getFrameId(n) for n in LINK_NAMES)
         self.terms = TaskTerms()
         self._lower = np.tril_indices(NV, -1)
+        # Hot-path state (update runs at 1 kHz): Pinocchio's Data arrays are fixed-size,
+        # so views of them stay valid, and every intermediate has a preallocated buffer.
+        self._upper = np.triu(np.ones((NV, NV), bool))  # crba / computeMinverse fill this
+        self._x_ee = self.data.oMf[self.ee_id].translation  # a view into data.oMf
+        self._Y = np.zeros((NV, 3))  # M^-1 J^T
+        self._A = np.zeros((3, 3))  # J M^-1 J^T
+        self._Cv = np.zeros(NV)
+        self._Jdv = np.zeros(3)
+        self._f3 = np.zeros(3)
+        self._MJ = np.zeros((NV, 3))
+        self._MJJd = np.zeros((NV, NV))
+        self._G = np.zeros((3, NV))
+        self._JdY = np.zeros((3, 3))
+        self._Md = np.zeros((NV, NV))
+        self._YMd = np.zeros((3, NV))
+        self._W = np.zeros((3, 3))
+        self._L3 = np.zeros((3, 3))
 
     @classmethod
     def from_urdf(cls, urdf: Path = ARM_URDF) -> ArmModel:
@@ -110,6 +146,7 @@ class ArmModel:
         lumped observer and the no-observer baseline do not, so they skip the cost).
         """
         m, d, t = self.model, self.data, self.terms
+        dot = np.dot
         t.q[:] = q
         t.v[:] = v
         if rates:
@@ -117,33 +154,44 @@ class ArmModel:
         else:
             pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
-        J = pin.getFrameJacobian(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
-        t.J[:] = J
-        t.x[:] = d.oMf[self.ee_id].translation
-        np.dot(J, v, out=t.xd)
+        J = t.J
+        J[:] = pin.getFrameJacobian(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
+        t.x[:] = self._x_ee
+        dot(J, v, out=t.xd)
 
-        pin.crba(m, d, q)  # upper triangle only
-        t.M[:] = d.M
-        t.M[self._lower] = t.M.T[self._lower]
+        pin.crba(m, d, q)  # upper triangle only: mirror it
+        np.copyto(t.M, d.M.T)
+        np.copyto(t.M, d.M, where=self._upper)
         pin.computeMinverse(m, d, q)  # upper triangle only
-        t.Minv[:] = d.Minv
-        t.Minv[self._lower] = t.Minv.T[self._lower]
+        np.copyto(t.Minv, d.Minv.T)
+        np.copyto(t.Minv, d.Minv, where=self._upper)
         t.g[:] = pin.computeGeneralizedGravity(m, d, q)
 
-        Y = t.Minv @ J.T  # M^-1 J^T (7x3)
-        t.Lambda[:] = inv3_spd(J @ Y)
-        np.dot(Y, t.Lambda, out=t.JMpinv)
-        JMT = t.JMpinv.T
-        np.dot(JMT, t.g, out=t.eta)
+        Y = self._Y
+        dot(t.Minv, J.T, out=Y)  # M^-1 J^T (7x3)
+        _inv3_spd_into(dot(J, Y, out=self._A), t.Lambda)
+        JM = t.JMpinv
+        dot(Y, t.Lambda, out=JM)
+        JMT = JM.T
+        dot(JMT, t.g, out=t.eta)
         if rates:
-            Jdot = pin.getFrameJacobianTimeVariation(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
-            t.Jdot[:] = Jdot
-            t.C[:] = pin.computeCoriolisMatrix(m, d, q, v)
-            t.mu_full[:] = JMT @ (t.C @ v) - t.Lambda @ (Jdot @ v)
-            t.Gamma[:] = JMT @ (t.C - t.M @ t.JMpinv @ Jdot) @ t.JMpinv
-            JdY = Jdot @ Y
-            Adot = JdY + JdY.T - Y.T @ (t.C + t.C.T) @ Y  # M_dot = C + C^T
-            t.Lambda_dot[:] = -t.Lambda @ Adot @ t.Lambda
+            Jdot = t.Jdot
+            Jdot[:] = pin.getFrameJacobianTimeVariation(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
+            C, L = t.C, t.Lambda
+            C[:] = pin.computeCoriolisMatrix(m, d, q, v)
+            # mu_full = J_M+^T C v - Lambda J_dot v
+            np.subtract(dot(JMT, dot(C, v, out=self._Cv), out=self._f3),
+                        dot(L, dot(Jdot, v, out=self._Jdv), out=t.mu_full), out=t.mu_full)
+            # Gamma = J_M+^T (C - M J_M+ J_dot) J_M+
+            MJJd = dot(dot(t.M, JM, out=self._MJ), Jdot, out=self._MJJd)
+            np.subtract(C, MJJd, out=MJJd)
+            dot(dot(JMT, MJJd, out=self._G), JM, out=t.Gamma)
+            # A_dot = J_dot Y + Y^T J_dot^T - Y^T M_dot Y,  M_dot = C + C^T
+            JdY = dot(Jdot, Y, out=self._JdY)
+            W = dot(dot(Y.T, np.add(C, C.T, out=self._Md), out=self._YMd), Y, out=self._W)
+            Adot = np.subtract(np.add(JdY, JdY.T, out=self._A), W, out=self._A)
+            # Lambda_dot = -Lambda A_dot Lambda
+            dot(dot(np.negative(L, out=self._L3), Adot, out=self._W), L, out=t.Lambda_dot)
         return t
 
     def null_projector_T(self) -> np.ndarray:
@@ -172,9 +220,15 @@ class ArmModel:
         pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
         J6 = pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED)
-        r = point_world - self.data.oMf[fid].translation
-        # v_point = v_origin + w x r = Jv - r x Jw
-        return J6[:3] - np.cross(r, J6[3:].T).T
+        rx, ry, rz = (point_world - self.data.oMf[fid].translation).tolist()
+        # v_point = v_origin + w x r = Jv - r x Jw, the cross product row by row (np.cross's
+        # arithmetic, a_1 b_2 - a_2 b_1 and so on, without its axis shuffling)
+        wx, wy, wz = J6[3], J6[4], J6[5]
+        Jp = J6[:3].copy()
+        Jp[0] -= ry * wz - rz * wy
+        Jp[1] -= rz * wx - rx * wz
+        Jp[2] -= rx * wy - ry * wx
+        return Jp
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         return pin.rnea(self.model, self.data, q, v, a).copy()

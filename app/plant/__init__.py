@@ -84,6 +84,8 @@ class Plant:
         self._q = np.zeros(NV)
         self._v = np.zeros(NV)
         self._zeros7 = [0.0] * NV
+        self._viscous = np.zeros(NV)  # step buffers (1 kHz: no per-tick arrays)
+        self._total = np.zeros(NV)
         self.set_friction(friction)
 
     # ------------------------------------------------------------ configuration
@@ -181,13 +183,15 @@ class Plant:
             np.clip(tau, -self.torque_limit, self.torque_limit, out=self.tau_applied)
         else:
             self.tau_applied[:] = tau
-        viscous = -self.friction.viscous * self._v
-        total = self.tau_applied + viscous
+        viscous = np.multiply(-self.friction.viscous, self._v, out=self._viscous)
+        total = np.add(self.tau_applied, viscous, out=self._total)
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
                                      forces=total.tolist(), physicsClientId=c)
         self.wrenches.clear()
         if self.pushes:
-            self.pushes = [p for p in self.pushes if p.end_tick > self.tick]
+            tick = self.tick
+            if any(p.end_tick <= tick for p in self.pushes):
+                self.pushes = [p for p in self.pushes if p.end_tick > tick]
             for p in self.pushes:
                 self._apply_push(p)
         pb.stepSimulation(physicsClientId=c)
