@@ -176,6 +176,7 @@ class Runner:
         self._batches = 0
         self._batch_ticks = 0
         self._version = 0
+        self._dirty = False
         n = int(HISTORY_S / (HISTORY_EVERY * DT))
         # t, dev A xyz mm, dev B xyz mm, q A deg (7), f_hat A (3), f_ext A (3), f_hat B (3)
         self.history = {"t": Ring(n, 1), "dev": Ring(n, 6), "q": Ring(n, 7), "f": Ring(n, 9),
@@ -223,7 +224,7 @@ class Runner:
         self._rtf_marks.append((self._wall, self.sim.time))
         while len(self._rtf_marks) > 2 and self._wall - self._rtf_marks[1][0] >= RTF_WINDOW_S:
             self._rtf_marks.pop(0)
-        if self._wall - self._last_snapshot_wall >= 1.0 / SNAPSHOT_HZ:
+        if self._dirty or self._wall - self._last_snapshot_wall >= 1.0 / SNAPSHOT_HZ:
             self.publish()
         return ran
 
@@ -236,6 +237,7 @@ class Runner:
 
     def publish(self) -> None:
         self._last_snapshot_wall = self._wall
+        self._dirty = False
         self.snapshot = self._make_snapshot()
 
     def _run_ticks(self, n: int) -> int:
@@ -391,7 +393,7 @@ class Runner:
             self._set_twin(d.get("controller"))
         else:
             raise ValueError(f"unknown command {name!r}")
-        self.publish()
+        self._dirty = True  # show the change in the next snapshot even if no tick runs
 
     def _arm(self, d: dict[str, Any]) -> Simulation:
         arm = int(d.get("arm", 0))
@@ -426,6 +428,8 @@ class Runner:
     def _reset(self) -> None:
         for s in self.sims:
             s.reset()
+        if self.fault:
+            self.paused = False  # the fault paused the loop; reset is the way out of it
         self.fault = ""
         self.drags.clear()
         for r in self.history.values():
@@ -495,7 +499,7 @@ class RealTimeThread:
 
     def _run(self) -> None:
         last = self.clock()
-        deadline = last + self.period
+        deadline = last  # the end of the batch being run; one period per loop
         while not self._stop.is_set():
             now = self.clock()
             self.runner.advance(now - last)
@@ -506,5 +510,5 @@ class RealTimeThread:
                 deadline = end  # re-anchor: never try to catch up by sleeping negative
             deadline += self.period
             wait = deadline - self.clock()
-            if wait > 0:
+            if wait > 1e-6:
                 self.sleep(wait)

@@ -33,6 +33,8 @@ MESHES = ASSETS / "arm7" / "meshes"
 LINKS = tuple(f"link{i}" for i in range(1, 8))
 ARM_COLOR = (170, 180, 200)
 TWIN_COLOR = (90, 160, 255)
+CAMERA_POSITION = (1.3, -1.2, 1.35)  # m: in front of the arm, a little above the shoulder
+CAMERA_LOOK_AT = (0.25, -0.15, 0.8)
 Q_FREQS = np.logspace(-1, np.log10(0.5 / DT) - 0.01, 200)  # Hz, the |Q| plot's x axis
 
 # (label, lo, hi) of every ranged input: the GUI refuses anything outside.
@@ -108,6 +110,8 @@ class App:
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
+        self.server.initial_camera.position = CAMERA_POSITION
+        self.server.initial_camera.look_at = CAMERA_LOOK_AT
         sc.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, 0.0))
         torso = _mesh("torso")
         sc.add_mesh_simple("/arm7/torso", torso.vertices, torso.faces, color=ARM_COLOR,

@@ -1,0 +1,274 @@
+"""The browser app in-process: a real viser server on a free port, GUI handles driven as a user would.
+
+The sim thread is not started: each test advances the runner with an injected clock
+(`runner.advance(elapsed)`) and publishes frames by hand, so nothing sleeps to make time pass.
+Assigning a viser handle's `.value` runs its callbacks exactly as a browser edit does
+(buttons: assigning True is a click). One test opens a real websocket client to drag a link
+and vanish mid-drag.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+import viser
+import websockets
+from viser._messages import SceneNodeDragMessage, ViewerCameraMessage
+
+from app.control.observer import DiscreteQ
+from app.plant import DT
+from app.runtime.loop import Runner
+from app.scenario import Scenario
+from app.server.app import App
+from app.server.main import main as serve_main
+
+ELBOW = 4
+WAIT_S = 20.0  # upper bound for the server's event loop to deliver a websocket message
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def run(app: App, seconds: float) -> None:
+    for _ in range(round(seconds / 0.01)):
+        app.runner.advance(0.01)
+    app.runner.publish()  # a fresh snapshot now (the sim thread does this at SNAPSHOT_HZ)
+    app.publish()
+
+
+def click(button: object) -> None:
+    button.value = True  # type: ignore[attr-defined]
+
+
+def wait_for(cond: object, what: str, app: App) -> None:
+    """Advance the sim until `cond()` holds; fail after WAIT_S of wall time (a hang, not a speed test)."""
+    t0 = time.monotonic()
+    while not cond():  # type: ignore[operator]
+        app.runner.advance(0.001)
+        if time.monotonic() - t0 > WAIT_S:
+            raise AssertionError(f"gave up waiting for {what}")
+        time.sleep(0.005)
+
+
+@pytest.fixture
+def app() -> Iterator[App]:
+    port = free_port()
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    runner = Runner(Scenario())
+    a = App(server, runner)
+    a.port = port  # type: ignore[attr-defined]
+    yield a
+    server.stop()
+    runner.close()
+
+
+def test_page_is_served_with_controls_and_status(app: App) -> None:
+    with urllib.request.urlopen(f"http://127.0.0.1:{app.port}/", timeout=30) as r:  # type: ignore[attr-defined]
+        assert r.status == 200 and b"<html" in r.read().lower()
+    labels = {h.label for h in (app.pause, app.resume, app.step, app.reset, app.drop, app.clear, app.push)}
+    assert labels == {"Pause", "Resume", "Step", "Reset", "Drop obstacle", "Clear obstacles", "Push"}
+    run(app, 0.1)
+    assert "sim time 0.100 s" in app.status.content
+    assert "clients connected 0" in app.status.content
+
+
+def test_observer_switch_changes_the_estimate(app: App) -> None:
+    app.push_link.value = "link3"
+    app.push_dir.value = (0.0, 1.0, 0.0)
+    app.push_force.value = 15.0
+    app.push_duration.value = 5.0
+    click(app.push)
+    run(app, 1.0)
+    on = app.runner.snapshot.arms[0].f_hat.copy()
+    assert np.linalg.norm(on) > 1.0
+    app.observer.value = "off"
+    run(app, 0.05)
+    a = app.runner.snapshot.arms[0]
+    assert a.observer == "off" and np.abs(a.f_hat).max() < 1e-9
+    assert "observer off" in app.status.content
+    app.observer.value = "lumped"
+    run(app, 0.05)
+    assert app.runner.sim.mode == "lumped"
+
+
+def test_push_button_moves_the_elbow_not_the_hand(app: App) -> None:
+    run(app, 0.2)
+    a0 = app.runner.snapshot.arms[0]
+    elbow0, hand0 = a0.link_pos[ELBOW - 1].copy(), a0.x.copy()
+    app.push_link.value = "link4"
+    app.push_dir.value = (0.0, 2.0, 0.0)  # normalised by the app
+    app.push_force.value = 10.0
+    app.push_duration.value = 0.3
+    click(app.push)
+    elbow = hand = 0.0
+    for _ in range(50):
+        run(app, 0.02)
+        a = app.runner.snapshot.arms[0]
+        elbow = max(elbow, float(np.linalg.norm(a.link_pos[ELBOW - 1] - elbow0)))
+        hand = max(hand, float(np.linalg.norm(a.x - hand0)))
+        if a.arrows.size:
+            assert app.arrows[0] is not None and app.arrows[0].visible  # the push is drawn
+    assert elbow > 0.01 and hand < 0.005
+
+
+def test_pause_stops_sim_time_step_and_resume(app: App) -> None:
+    run(app, 0.1)
+    click(app.pause)
+    run(app, 0.3)
+    t = app.runner.sim.time
+    assert t == pytest.approx(0.1) and "paused" in app.status.content
+    click(app.step)
+    run(app, 0.1)
+    assert app.runner.sim.tick_count == 101
+    click(app.resume)
+    run(app, 0.1)
+    assert app.runner.sim.tick_count > 101
+
+
+def test_reset_restores_q0(app: App) -> None:
+    q0 = app.runner.sim.q0.copy()
+    app.push_link.value = "link4"
+    click(app.push)
+    run(app, 0.3)
+    assert np.abs(app.runner.sim.plant.q - q0).max() > 1e-3
+    click(app.reset)
+    app.runner.advance(0.0)
+    assert np.array_equal(app.runner.sim.plant.q, q0) and app.runner.sim.tick_count == 0
+
+
+def test_out_of_range_input_is_refused_visibly(app: App) -> None:
+    app.cutoff.value = 500.0
+    run(app, 0.02)
+    assert app.cutoff.value == 20.0  # reverted
+    assert app.runner.sim.dob.q.cutoff_hz == 20.0
+    assert app.notice.visible and "Refused Q cutoff (Hz) = 500.0" in app.notice.content
+    app.K.value = (4.0, -1.0, 4.0)
+    run(app, 0.02)
+    assert app.K.value == (4.0, 4.0, 4.0) and app.runner.sim.law.K.tolist() == [4.0, 4.0, 4.0]
+    app.cutoff.value = 50.0  # in range: accepted and applied live, the |Q| plot redrawn
+    run(app, 0.02)
+    assert app.runner.sim.dob.q.cutoff_hz == 50.0
+    f, q_mag, s_mag = app.plot_Q.data[0], app.plot_Q.data[1], app.plot_Q.data[2]
+    Q50 = DiscreteQ.design(50.0, DT).frequency_response(f)
+    Q20 = DiscreteQ.design(20.0, DT).frequency_response(f)
+    assert np.allclose(q_mag, np.maximum(np.abs(Q50), 1e-6))
+    assert np.allclose(s_mag, np.maximum(np.abs(1 - Q50), 1e-6))
+    assert not np.allclose(q_mag, np.abs(Q20), rtol=0.05)
+
+
+def test_bad_scenario_is_refused_and_the_session_kept(app: App, tmp_path: Path) -> None:
+    run(app, 0.1)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[controller]\ncutoff_hz = -5\n")
+    app.scenario_path.value = str(bad)
+    click(app.load)
+    run(app, 0.1)
+    assert "Scenario not loaded" in app.notice.content and "controller.cutoff_hz" in app.notice.content
+    assert app.runner.sim.tick_count == 200  # kept running, not reset
+    good = tmp_path / "good.toml"
+    good.write_text('[controller]\ncutoff_hz = 40.0\nobserver = "lumped"\n')
+    app.scenario_path.value = str(good)
+    click(app.load)
+    run(app, 0.1)
+    assert app.runner.sim.mode == "lumped" and app.runner.sim.dob.q.cutoff_hz == 40.0
+    assert app.cutoff.value == 40.0 and app.observer.value == "lumped"
+
+
+def test_instability_pauses_shows_the_fault_and_keeps_serving(app: App) -> None:
+    app.push_link.value = "link7"
+    app.push_dir.value = (0.0, 0.0, 1.0)
+    app.push_force.value = 200.0
+    app.push_duration.value = 5.0
+    for _ in range(20):  # stack pushes until the arm runs away
+        click(app.push)
+    run(app, 2.0)
+    assert app.runner.fault and app.fault.visible and "Reset" in app.fault.content
+    with urllib.request.urlopen(f"http://127.0.0.1:{app.port}/", timeout=30) as r:  # type: ignore[attr-defined]
+        assert r.status == 200
+    click(app.reset)
+    run(app, 0.1)
+    assert not app.runner.fault and not app.fault.visible and app.runner.sim.tick_count > 0
+
+
+def test_twin_arm_is_shown_and_plotted(app: App) -> None:
+    app.twin_observer.value = "off"
+    app.twin.value = True
+    app.push_link.value = "link4"
+    click(app.push)
+    run(app, 0.5)
+    assert len(app.runner.sims) == 2 and all(h.visible for h in app.twin_links)
+    assert np.isfinite(app.plot_dev.data[4]).all()  # twin X deviation is plotted
+    app.twin.value = False
+    run(app, 0.05)
+    assert len(app.runner.sims) == 1 and not any(h.visible for h in app.twin_links)
+
+
+def test_drop_obstacle_appears_in_the_scene_and_clear_removes_it(app: App) -> None:
+    click(app.drop)
+    run(app, 0.05)
+    assert len(app._obstacle_handles) == 1
+    click(app.clear)
+    run(app, 0.05)
+    assert not app._obstacle_handles
+
+
+def _drag_message(phase: str, point: np.ndarray, cursor: np.ndarray) -> bytes:
+    m = SceneNodeDragMessage(phase=phase, name=f"/arm7/link{ELBOW}", instance_index=None,  # type: ignore[arg-type]
+                             start_position=tuple(point), start_screen_pos=(0.5, 0.5),  # type: ignore[arg-type]
+                             end_position=tuple(cursor), end_screen_pos=(0.6, 0.5),  # type: ignore[arg-type]
+                             button="left", modifier=None)
+    return msgspec.msgpack.encode(m.as_serializable_dict())
+
+
+def test_client_disconnect_mid_drag_releases_the_force(app: App) -> None:
+    run(app, 0.05)
+    grab = app.runner.snapshot.arms[0].link_pos[ELBOW - 1]
+    cursor = grab + np.array([0.0, 0.1, 0.0])
+
+    async def drag_and_vanish() -> None:
+        url = f"ws://127.0.0.1:{app.port}"  # type: ignore[attr-defined]
+        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+                                      max_size=None) as ws:
+            # viser counts a client as connected once it reports its camera, as a browser does
+            cam = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, 0.0, 1.0), fov=1.0,
+                                      near=0.01, far=100.0, image_height=600, image_width=800,
+                                      look_at=(0.0, 0.0, 1.0), up_direction=(0.0, 0.0, 1.0))
+            await ws.send(msgspec.msgpack.encode(cam.as_serializable_dict()))
+            await ws.send(_drag_message("start", grab, cursor))
+            await ws.send(_drag_message("update", grab, cursor))
+            t0 = time.monotonic()
+            while not app.runner.drags:
+                app.runner.advance(0.001)
+                await asyncio.sleep(0.005)
+                assert time.monotonic() - t0 < WAIT_S, "the drag never reached the runner"
+            for _ in range(20):
+                app.runner.advance(0.001)
+            force = app.runner.drag_force()
+            assert force[1] > 5.0  # pulled toward the cursor (+y)
+        # leaving the block closes the socket mid-drag: no "end" was ever sent
+
+    asyncio.run(drag_and_vanish())
+    wait_for(lambda: not app.runner.drags, "the drag to be released", app)
+    app.runner.advance(0.002)
+    assert np.array_equal(app.runner.drag_force(), np.zeros(3))
+
+
+def test_cli_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as e:
+        serve_main(["--help"])
+    assert e.value.code == 0 and "--port" in capsys.readouterr().out
+    bad = tmp_path / "x.toml"
+    bad.write_text("mode = 'sideways'\n")
+    assert serve_main(["--scenario", str(bad), "--port", str(free_port())]) == 2
+    assert "mode: must be one of" in capsys.readouterr().err
