@@ -17,7 +17,9 @@ same run and interleaved repeat by repeat so that both see the same machine:
 One more line times the full loop with the nonlinear observer while the hand leans on a
 static box (a contact every tick: contact query and its ground truth).
 
-Figures are medians over `--repeats`; the real-time factor is DT / (time per tick).
+Figures are medians over `--repeats`; the real-time factor is DT / (wall time per tick).
+Beside the wall-clock figures, the CPU (process) time per tick is reported: on a shared
+machine it leaves out the time other processes held the core.
 This module is a benchmark of the raw engines, so, unlike the rest of the app, it calls
 pybullet and pinocchio directly.
 """
@@ -75,16 +77,27 @@ def contact_scenario(seconds: float) -> Scenario:
 
 
 # ---------------------------------------------------------------------- the loops
-def time_full(sim: Simulation, ticks: int) -> float:
-    """Seconds per tick of `sim.tick()` over `ticks` ticks, after a warm-up from reset."""
+Timing = tuple[float, float]  # (wall s, CPU s) per tick
+
+
+def _timed(run: Callable[[int], None], ticks: int) -> Timing:
+    c0, t0 = time.process_time(), time.perf_counter()
+    run(ticks)
+    t1, c1 = time.perf_counter(), time.process_time()
+    return (t1 - t0) / ticks, (c1 - c0) / ticks
+
+
+def time_full(sim: Simulation, ticks: int) -> Timing:
+    """Per-tick time of `sim.tick()` over `ticks` ticks, after a warm-up from reset."""
     sim.reset()
     tick = sim.tick
-    for _ in range(WARMUP_TICKS):
-        tick()
-    t0 = time.perf_counter()
-    for _ in range(ticks):
-        tick()
-    return (time.perf_counter() - t0) / ticks
+
+    def run(n: int) -> None:
+        for _ in range(n):
+            tick()
+
+    run(WARMUP_TICKS)
+    return _timed(run, ticks)
 
 
 def floor_loop(sim: Simulation, rates: bool) -> Callable[[int], None]:
@@ -120,40 +133,41 @@ def floor_loop(sim: Simulation, rates: bool) -> Callable[[int], None]:
     return run
 
 
-def time_floor(sim: Simulation, rates: bool, ticks: int) -> float:
+def time_floor(sim: Simulation, rates: bool, ticks: int) -> Timing:
     sim.reset()  # same world, same start pose, no pushes or obstacles yet
     run = floor_loop(sim, rates)
     run(WARMUP_TICKS)
-    t0 = time.perf_counter()
-    run(ticks)
-    return (time.perf_counter() - t0) / ticks
+    return _timed(run, ticks)
 
 
 # ---------------------------------------------------------------------- report
-def _figures(full_s: list[float], floor_s: list[float] | None) -> dict[str, float]:
-    us = statistics.median(full_s) * 1e6
-    out = {"us_per_tick": us, "ticks_per_s": 1e6 / us, "real_time_factor": DT * 1e6 / us,
-           "repeats": len(full_s)}
-    if floor_s is not None:
-        fl = statistics.median(floor_s) * 1e6
-        out |= {"floor_us_per_tick": fl, "ratio": us / fl}
-    return out
+def _figures(full: list[Timing], floor: list[Timing]) -> dict[str, float]:
+    """Medians. Wall-clock figures are the headline; the CPU-time ones (process time, which
+    leaves out the time other processes held the core) say what the code costs when the
+    machine is shared."""
+    us = statistics.median(w for w, _ in full) * 1e6
+    fl = statistics.median(w for w, _ in floor) * 1e6
+    cpu = statistics.median(c for _, c in full) * 1e6
+    cpu_fl = statistics.median(c for _, c in floor) * 1e6
+    return {"us_per_tick": us, "ticks_per_s": 1e6 / us, "real_time_factor": DT * 1e6 / us,
+            "floor_us_per_tick": fl, "ratio": us / fl,
+            "cpu_us_per_tick": cpu, "cpu_floor_us_per_tick": cpu_fl, "repeats": len(full)}
 
 
 def format_line(name: str, f: dict[str, float]) -> str:
     line = f"{name:<17} {f['real_time_factor']:6.1f}x real time  {f['us_per_tick']:6.1f} us/tick"
     line += f"  {f['ticks_per_s']:7.0f} ticks/s"
-    if "floor_us_per_tick" in f:
-        line += f"  (floor {f['floor_us_per_tick']:.1f} us/tick, ratio {f['ratio']:.2f})"
+    line += f"  (floor {f['floor_us_per_tick']:.1f} us/tick, ratio {f['ratio']:.2f})"
+    line += f"  [cpu {f['cpu_us_per_tick']:.1f} / {f['cpu_floor_us_per_tick']:.1f} us]"
     return line
 
 
-def _pin_one_core() -> set[int] | None:
+def _pin(cpu: int | None) -> set[int] | None:
     """Restrict this process to one CPU (returns the previous set, to restore)."""
-    if not hasattr(os, "sched_getaffinity"):
+    if cpu is None or not hasattr(os, "sched_getaffinity"):
         return None
     before = os.sched_getaffinity(0)
-    os.sched_setaffinity(0, {min(before)})
+    os.sched_setaffinity(0, {cpu})
     return before
 
 
@@ -161,9 +175,9 @@ def run_bench(seconds: float, repeats: int, *, contact: bool = True) -> dict[str
     ticks = max(1, round(seconds / DT))
     sims = {m: Simulation(bench_scenario(seconds, m)) for m in OBSERVER_MODES}
     contact_sim = Simulation(contact_scenario(seconds)) if contact else None
-    full: dict[str, list[float]] = {m: [] for m in OBSERVER_MODES}
-    floor: dict[str, list[float]] = {m: [] for m in OBSERVER_MODES}
-    contact_s: list[float] = []
+    full: dict[str, list[Timing]] = {m: [] for m in OBSERVER_MODES}
+    floor: dict[str, list[Timing]] = {m: [] for m in OBSERVER_MODES}
+    contact_s: list[Timing] = []
     try:
         for _ in range(repeats):
             for m in OBSERVER_MODES:
@@ -188,17 +202,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="repeats; medians are reported (5)")
     ap.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the figures here")
     ap.add_argument("--no-contact", action="store_true", help="skip the obstacle-contact line")
+    ap.add_argument("--cpu", type=int, default=None,
+                    help="pin the process to this CPU (default: let the OS pick; the loop is "
+                         "single-threaded either way)")
     args = ap.parse_args(argv)
     if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.repeats < 1:
         ap.error("--seconds must be > 0 and --repeats >= 1")
-    before = _pin_one_core()
+    before = _pin(args.cpu)
     gc.collect()
     try:
         res = run_bench(args.seconds, args.repeats, contact=not args.no_contact)
     finally:
         if before is not None:
             os.sched_setaffinity(0, before)
-    print(f"tsdob bench: {args.seconds:g} s simulated per loop, median of {args.repeats}, one core")
+    print(f"tsdob bench: {args.seconds:g} s simulated per loop, median of {args.repeats}, "
+          f"single-threaded; [cpu: process time per tick, full / floor]")
     for name, f in res.items():
         print(format_line(name, f))
     if args.json is not None:

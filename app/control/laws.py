@@ -45,8 +45,9 @@ from app.model import TaskTerms
 
 
 def _null_torque(t: TaskTerms, f: np.ndarray, tau0: np.ndarray) -> np.ndarray:
-    """J^T f + N^T tau0, without forming the 7x7 projector."""
-    return tau0 + t.J.T @ (f - t.JMpinv.T @ tau0)
+    """J^T f + N^T tau0, without forming the 7x7 projector (a new array)."""
+    w = np.subtract(f, np.dot(t.JMpinv.T, tau0))
+    return np.add(tau0, np.dot(t.J.T, w))
 
 
 class RegulationLaw:
@@ -57,12 +58,16 @@ class RegulationLaw:
         self.null_damping = float(null_damping)
         self.null_stiffness = float(null_stiffness)
         self.q_home = np.asarray(q_home, float).copy()
+        self._e = np.zeros(3)  # buffers (1 kHz)
+        self._bxd = np.zeros(3)
+        self._dv = np.zeros(7)
 
     def torque(self, t: TaskTerms, x_ref: np.ndarray, f_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(tau (7,), f (3,)) for the state in `t`, reference x_ref (3,) and f_hat_d (3,)."""
-        u = self.K * (x_ref - t.x) - self.B * t.xd
-        f = u + f_hat
-        tau0 = t.g - self.null_damping * t.v
+        ku = np.multiply(self.K, np.subtract(x_ref, t.x, out=self._e), out=self._e)
+        u = np.subtract(ku, np.multiply(self.B, t.xd, out=self._bxd), out=self._e)
+        f = np.add(u, f_hat)
+        tau0 = np.subtract(t.g, np.multiply(self.null_damping, t.v, out=self._dv))
         if self.null_stiffness:
             tau0 = tau0 + self.null_stiffness * (self.q_home - t.q)
         return _null_torque(t, f, tau0), f

@@ -65,6 +65,8 @@ class Simulation:
         self.tick_count = 0
         self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
         self._events: list[tuple[int, int, object]] = []
+        self._vabs = np.zeros(NV)  # tick() buffers
+        self._tau_e = np.zeros(NV)
         self.out = TickOutput(0.0, np.zeros(NV), np.zeros(NV), np.zeros(NV), np.zeros(3),
                               np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
         self.reset()
@@ -187,7 +189,8 @@ class Simulation:
             o.x_ref[:] = self.x_ref
         o.f_hat[:] = f_hat
         o.eta[:] = t.eta
-        if not np.isfinite(tau).all():
+        # the sum is finite when every entry is (cheaper); only if not, look closer
+        if not math.isfinite(tau.sum()) and not np.isfinite(tau).all():
             raise SimulationUnstable(self.tick_count, "the commanded torque is not finite")
         if self.mode != "off":
             self.dob.update(f, t)
@@ -198,12 +201,12 @@ class Simulation:
         o.v[:] = plant.v
         o.tau[:] = plant.tau_applied
         if plant.wrenches:
-            self.tau_ext[:] = self._external_torque(plant.wrenches)
+            self._external_torque_into(plant.wrenches, self.tau_ext)
             np.dot(t.JMpinv.T, self.tau_ext, out=o.f_ext)
         elif self.tau_ext.any():
             self.tau_ext[:] = 0.0
             o.f_ext[:] = 0.0
-        vmax = float(np.abs(plant.v).max())
+        vmax = float(np.abs(plant.v, out=self._vabs).max())
         if not math.isfinite(vmax) or vmax > MAX_JOINT_SPEED:
             raise SimulationUnstable(self.tick_count, f"joint speed {vmax:.3g} rad/s exceeds "
                                                       f"{MAX_JOINT_SPEED:g} rad/s")
@@ -212,10 +215,15 @@ class Simulation:
     def _external_torque(self, wrenches: list[tuple[int, np.ndarray, np.ndarray]]) -> np.ndarray:
         """tau_e of eq. (1), the paper's sign (a load): -sum J_p^T F at the true q."""
         tau = np.zeros(NV)
-        q = self.plant.q
-        for link, point, force in wrenches:
-            tau -= self.model.point_jacobian(q, link, point).T @ force
+        self._external_torque_into(wrenches, tau)
         return tau
+
+    def _external_torque_into(self, wrenches: list[tuple[int, np.ndarray, np.ndarray]],
+                              tau: np.ndarray) -> None:
+        tau[:] = 0.0
+        q, jac, buf = self.plant.q, self.model.point_jacobian, self._tau_e
+        for link, point, force in wrenches:
+            tau -= np.dot(jac(q, link, point).T, force, out=buf)
 
     def close(self) -> None:
         self.plant.close()
