@@ -149,8 +149,8 @@ def test_point_jacobian_matches_finite_differences(model: ArmModel, rng: np.rand
                 e[i] = H
                 Jp_fd[:, i] = (point(q + e) - point(q - e)) / (2 * H)
             assert_close(Jp, Jp_fd, atol=1e-8, what=f"point Jacobian of link {link}")
-            # a point on link L does not move with the joints after L
-            assert_close(Jp[:, link:], np.zeros((3, NV - link)), atol=1e-12)
+            if link < NV:  # a point on link L does not move with the joints after L
+                assert_close(Jp[:, link:], np.zeros((3, NV - link)), atol=1e-12)
 
 
 def test_ee_point_jacobian_equals_task_jacobian(model: ArmModel) -> None:
