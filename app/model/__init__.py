@@ -131,19 +131,21 @@ class ArmModel:
         self._Md = np.zeros((NV, NV))
         self._YMd = np.zeros((3, NV))
         self._W = np.zeros((3, 3))
-        self._L3 = np.zeros((3, 3))
 
     @classmethod
     def from_urdf(cls, urdf: Path = ARM_URDF) -> ArmModel:
         return cls(pin.buildModelFromUrdf(str(urdf)))
 
     # ---------------------------------------------------------------- dynamics
-    def update(self, q: np.ndarray, v: np.ndarray, *, rates: bool = True) -> TaskTerms:
+    def update(self, q: np.ndarray, v: np.ndarray, *, rates: bool = True,
+               gamma: bool = True) -> TaskTerms:
         """Compute the terms at (q, v), shapes (7,), (7,); returns the shared TaskTerms.
 
         Always: x, xd, J, M, Minv, g, Lambda, J_M+, eta. With `rates` also C, J_dot,
         mu_full, Gamma and Lambda_dot (the nonlinear nominal model needs them; the
         lumped observer and the no-observer baseline do not, so they skip the cost).
+        `gamma=False` skips Gamma (left as it was): only the paper's Coriolis form
+        Gamma x_dot uses it, so the 1 kHz loop asks for it only then.
         """
         m, d, t = self.model, self.data, self.terms
         dot = np.dot
@@ -182,16 +184,18 @@ class ArmModel:
             # mu_full = J_M+^T C v - Lambda J_dot v
             np.subtract(dot(JMT, dot(C, v, out=self._Cv), out=self._f3),
                         dot(L, dot(Jdot, v, out=self._Jdv), out=t.mu_full), out=t.mu_full)
-            # Gamma = J_M+^T (C - M J_M+ J_dot) J_M+
-            MJJd = dot(dot(t.M, JM, out=self._MJ), Jdot, out=self._MJJd)
-            np.subtract(C, MJJd, out=MJJd)
-            dot(dot(JMT, MJJd, out=self._G), JM, out=t.Gamma)
+            if gamma:
+                # Gamma = J_M+^T (C - M J_M+ J_dot) J_M+
+                MJJd = dot(dot(t.M, JM, out=self._MJ), Jdot, out=self._MJJd)
+                np.subtract(C, MJJd, out=MJJd)
+                dot(dot(JMT, MJJd, out=self._G), JM, out=t.Gamma)
             # A_dot = J_dot Y + Y^T J_dot^T - Y^T M_dot Y,  M_dot = C + C^T
             JdY = dot(Jdot, Y, out=self._JdY)
             W = dot(dot(Y.T, np.add(C, C.T, out=self._Md), out=self._YMd), Y, out=self._W)
-            Adot = np.subtract(np.add(JdY, JdY.T, out=self._A), W, out=self._A)
-            # Lambda_dot = -Lambda A_dot Lambda
-            dot(dot(np.negative(L, out=self._L3), Adot, out=self._W), L, out=t.Lambda_dot)
+            # Lambda_dot = -Lambda A_dot Lambda = Lambda (-A_dot) Lambda; both negations are
+            # exact in IEEE arithmetic, so this is (-Lambda) A_dot Lambda to the last bit
+            nAdot = np.subtract(W, np.add(JdY, JdY.T, out=self._A), out=self._A)
+            dot(dot(L, nAdot, out=self._W), L, out=t.Lambda_dot)
         return t
 
     def null_projector_T(self) -> np.ndarray:

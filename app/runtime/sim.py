@@ -178,7 +178,8 @@ class Simulation:
             self._fire_events()
         plant, o = self.plant, self.out
         q, v = plant.measure()
-        t = self.model.update(q, v, rates=self.mode == "nonlinear")
+        rates = self.mode == "nonlinear"
+        t = self.model.update(q, v, rates=rates, gamma=rates and self.dob.coriolis == "paper")
         o.x[:] = t.x
         f_hat = t.eta if self.mode == "off" else self.dob.estimate()
         if self.task == "reaching":
