@@ -56,18 +56,19 @@ TICK_SIGNALS: tuple[tuple[str, int, str, str], ...] = (
     ("x_ref", 3, "m", "end-effector reference"),
     ("f_hat", 3, "N", "observer estimate f_hat_d (eta when the observer is off)"),
     ("f_ext", 3, "N", "ground-truth task-space external force J_M+^T tau_e"),
-    ("eta", 3, "N", "model task-space gravity"),
 )
-TICK_COLUMNS = sum(w for _, w, _, _ in TICK_SIGNALS)  # 37
+TICK_COLUMNS = sum(w for _, w, _, _ in TICK_SIGNALS)  # 34
 _STARTS = np.cumsum([0] + [w for _, w, _, _ in TICK_SIGNALS]).tolist()
 SLICES: dict[str, slice] = {s[0]: slice(a, a + s[1]) for s, a in zip(TICK_SIGNALS, _STARTS, strict=False)}
 
 # A tick batch: this header, then TICK_COLUMNS x n float64 (column-major: all n ticks of
 # column 0, then column 1, ...), delta-coded and byte-shuffled, losslessly:
-# 1. each value's 64 bits as a uint64 u; per column d[0] = u[0], d[i] = u[i] - u[i-1] mod 2^64;
-# 2. bytes shuffled: byte 0 (little-endian) of every d, then byte 1 of every d, ... .
-# Smooth signals then have long runs of zero high bytes; zstd makes them ~40% smaller
-# than raw doubles (measured on a pushed arm, see docs/RECORDING.md).
+# 1. each value's 64 bits as an int64 u; per column d[0] = u[0], d[i] = u[i] - u[i-1]
+#    (wrapping), zigzag-mapped z = (d << 1) ^ (d >> 63) so small negative steps are small too;
+# 2. bytes shuffled: byte 0 (little-endian) of every z, then byte 1 of every z, ... .
+# Smooth signals then have long runs of zero high bytes: zstd makes a pushed, noisy arm's
+# ticks ~45% smaller than raw doubles (docs/RECORDING.md). The model's task-space gravity
+# eta is not recorded (it is not needed to replay or re-simulate, and costs 8% of the size).
 BATCH_MAGIC = b"TSDT"
 BATCH_HEADER = struct.Struct("<4sHHQI")  # magic, layout version, columns, seq0, n
 BATCH_LAYOUT = 1
@@ -77,8 +78,8 @@ TASK_IDS = {"regulation": 0, "reaching": 1}
 
 TICKS_SCHEMA_DATA = json.dumps({
     "description": "tsdob tick batch: header <4sHHQI (magic 'TSDT', layout, columns, seq0, n), "
-                   "then columns x n little-endian float64, column-major, as uint64 deltas "
-                   "along each column (mod 2^64), byte-shuffled (see docs/RECORDING.md)",
+                   "then columns x n little-endian float64, column-major, as zigzag int64 deltas "
+                   "of the bit patterns along each column, byte-shuffled (docs/RECORDING.md)",
     "layout": BATCH_LAYOUT,
     "columns": [{"name": n, "width": w, "unit": u, "meaning": m} for n, w, u, m in TICK_SIGNALS],
 }, indent=1).encode()
@@ -110,10 +111,11 @@ OBSTACLES_SCHEMA_DATA = json.dumps({
 def encode_batch(seq0: int, block: np.ndarray) -> bytes:
     """block: (TICK_COLUMNS, n) float64 -> one /tsdob/ticks message."""
     assert block.ndim == 2 and block.shape[0] == TICK_COLUMNS, block.shape
-    u = np.ascontiguousarray(block, dtype="<f8").view("<u8")
+    u = np.ascontiguousarray(block, dtype="<f8").view("<i8")
     d = u.copy()
     d[:, 1:] -= u[:, :-1]
-    raw = d.view(np.uint8).reshape(-1, 8)
+    z = (d << 1) ^ (d >> 63)
+    raw = z.view(np.uint8).reshape(-1, 8)
     return BATCH_HEADER.pack(BATCH_MAGIC, BATCH_LAYOUT, TICK_COLUMNS, seq0, block.shape[1]) \
         + raw.T.tobytes()
 
@@ -128,7 +130,8 @@ def decode_batch(data: bytes) -> tuple[int, np.ndarray]:
     body = np.frombuffer(data, np.uint8, offset=BATCH_HEADER.size)
     if body.size != cols * n * 8:
         raise ValueError(f"tick batch of {n} ticks has {body.size} bytes, expected {cols * n * 8}")
-    d = body.reshape(8, cols * n).T.copy().view("<u8").reshape(cols, n)
+    z = body.reshape(8, cols * n).T.copy().view("<u8").reshape(cols, n)
+    d = (z >> np.uint64(1)) ^ (-(z & np.uint64(1)))  # zigzag back (uint64, wrapping)
     block = np.cumsum(d, axis=1, dtype="<u8").view("<f8")
     return seq0, block
 

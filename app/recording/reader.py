@@ -12,6 +12,7 @@ import json
 import os
 import struct
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +42,8 @@ class Action:
 
 @dataclass(frozen=True, kw_only=True)
 class Recording:
-    """A loaded recording. Arrays are (n,) or (n, width), float64 unless noted."""
+    """A loaded recording. Arrays are (n,) or (n, width), float64 unless noted; the tick
+    signals are read-only views into one (n, columns) array."""
 
     path: Path
     schema_version: str
@@ -62,16 +64,44 @@ class Recording:
     x_ref: np.ndarray
     f_hat: np.ndarray
     f_ext: np.ndarray
-    eta: np.ndarray
-    mode: np.ndarray  # (n,) int8: 0 off, 1 lumped, 2 nonlinear
-    cutoff_hz: np.ndarray  # (n,)
-    K: np.ndarray  # (n, 3) N/m
-    B: np.ndarray  # (n, 3) N s/m
-    lumped_mass: np.ndarray  # (n, 3) kg
-    lumped_damping: np.ndarray  # (n, 3) kg/s
     actions: list[Action] = field(default_factory=list)
     params: list[dict[str, Any]] = field(default_factory=list)  # the raw change messages
     obstacles: list[dict[str, Any]] = field(default_factory=list)  # {"seq", "obstacles": [...]}
+
+    # Observer mode and parameters per tick, expanded from `params` on first use.
+    @cached_property
+    def mode(self) -> np.ndarray:
+        """(n,) int8: 0 off, 1 lumped, 2 nonlinear."""
+        return self._expanded["mode"]
+
+    @cached_property
+    def cutoff_hz(self) -> np.ndarray:
+        """(n,) Hz."""
+        return self._expanded["cutoff_hz"]
+
+    @cached_property
+    def K(self) -> np.ndarray:
+        """(n, 3) N/m."""
+        return self._expanded["K"]
+
+    @cached_property
+    def B(self) -> np.ndarray:
+        """(n, 3) N s/m."""
+        return self._expanded["B"]
+
+    @cached_property
+    def lumped_mass(self) -> np.ndarray:
+        """(n, 3) kg."""
+        return self._expanded["lumped_mass"]
+
+    @cached_property
+    def lumped_damping(self) -> np.ndarray:
+        """(n, 3) kg/s."""
+        return self._expanded["lumped_damping"]
+
+    @cached_property
+    def _expanded(self) -> dict[str, np.ndarray]:
+        return _expand_params(self.params, self.n, self.scenario)
 
     @property
     def n(self) -> int:
@@ -256,20 +286,22 @@ def _assemble(p: Path, info: dict[str, str], end: dict[str, str] | None, blocks:
         scenario = scenario_from_dict(scen_dict, f"{p}:scenario")
     except ScenarioError as e:
         raise RecordingError(f"{p}: recorded scenario does not validate: {e}") from None
-    cols = np.concatenate(blocks, axis=1) if blocks else np.empty((fmt.TICK_COLUMNS, 0))
-    rows = cols.T  # (n, columns), one transpose copy below per signal
+    n = sum(b.shape[1] for b in blocks)
+    rows = np.empty((n, fmt.TICK_COLUMNS))
+    at = 0
+    for b in blocks:  # small transposes, cache-friendly
+        rows[at:at + b.shape[1]] = b.T
+        at += b.shape[1]
+    rows.flags.writeable = False
     arrays: dict[str, np.ndarray] = {}
     for name, width, _, _ in fmt.TICK_SIGNALS:
         sl = fmt.SLICES[name]
-        a = np.ascontiguousarray(rows[:, sl])
-        arrays[name] = a[:, 0] if width == 1 else a
-    n = cols.shape[1]
-    per_tick = _expand_params(params, n, scenario)
+        arrays[name] = rows[:, sl.start] if width == 1 else rows[:, sl]
     return Recording(path=p, schema_version=info.get("schema_version", ""), scenario=scenario,
                      scenario_dict=scen_dict, seed=seed, versions=versions, created=info.get("created", ""),
                      meta=meta, complete=complete, problem=problem,
                      end_reason=None if end is None else end.get("reason"),
-                     actions=actions, params=params, obstacles=obstacles, **arrays, **per_tick)
+                     actions=actions, params=params, obstacles=obstacles, **arrays)
 
 
 def _expand_params(params: list[dict[str, Any]], n: int, s: Scenario) -> dict[str, np.ndarray]:

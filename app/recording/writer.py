@@ -179,8 +179,9 @@ class Recorder:
         """Apply an action to `sim` and record it (the one call the app needs per command)."""
         from .actions import apply
 
-        apply(sim, name, data)
-        self.record_action(sim.tick_count, name, data)
+        plain = fmt.to_jsonable(data)  # apply exactly what is recorded (and re-simulated)
+        apply(sim, name, plain)
+        self.record_action(sim.tick_count, name, plain)
 
     def _write_batch(self) -> None:
         if self._fill == 0:
