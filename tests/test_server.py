@@ -272,3 +272,37 @@ def test_cli_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad.write_text("mode = 'sideways'\n")
     assert serve_main(["--scenario", str(bad), "--port", str(free_port())]) == 2
     assert "mode: must be one of" in capsys.readouterr().err
+
+
+def test_record_button_records_a_session_that_resimulates(app: App, tmp_path: Path) -> None:
+    from app.recording import load as load_recording
+    from app.recording.resim import resimulate
+
+    run(app, 0.1)
+    app.cutoff.value = 35.0  # a live setting made before recording starts
+    path = tmp_path / "session.mcap"
+    app.record_path.value = str(path)
+    click(app.record)
+    run(app, 0.05)
+    assert app.runner.sim.tick_count == 50  # recording starts from a reset
+    assert f"recording {path}" in app.status.content
+    app.push_link.value = "link4"
+    click(app.push)
+    run(app, 0.2)
+    grab = app.runner.snapshot.arms[0].link_pos[ELBOW - 1]
+    app.runner.submit("drag_start", key=(0, ELBOW), link=ELBOW, point=grab.tolist(),
+                      cursor=(grab + np.array([0.05, 0.0, 0.0])).tolist())
+    run(app, 0.1)
+    app.runner.submit("drag_end", key=(0, ELBOW))
+    run(app, 0.05)
+    click(app.stop_record)
+    run(app, 0.01)
+    rec = load_recording(path)
+    assert rec.n == 400
+    names = [a.name for a in rec.actions]
+    assert "push" in names and names.count("drag") == 100 and "cutoff" in names
+    result = resimulate(rec)
+    # Not bit-identical: the live plant was reset in place (resetJointState) while the
+    # re-simulation starts from a fresh one; they differ by round-off (~1e-14) only.
+    assert result.ticks == 400 and result.stopped is None
+    assert all(d.max_abs < 1e-9 for d in result.diffs), result.diffs

@@ -23,14 +23,14 @@ import queue
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
 
 from app.plant import DT
 from app.runtime.sim import Simulation, SimulationUnstable, TickOutput
-from app.scenario import OBSERVER_MODES, Controller, Friction, Lumped, Noise, Obstacle, Scenario
+from app.scenario import OBSERVER_MODES, Controller, Friction, Lumped, Noise, Obstacle, Scenario, to_dict
 
 BATCH_TICKS = 10  # ticks per pacing batch: the sim thread wakes every 10 ms of sim time
 MAX_BATCH_TICKS = 100  # never run more than 0.1 s of sim per advance(); the rest is an overrun
@@ -115,6 +115,7 @@ class Snapshot:
     overruns: int
     ticks_per_batch: float
     dragging: bool
+    recording: str  # path being recorded to, "" when not recording
     version: int  # increments with every snapshot
 
 
@@ -162,6 +163,7 @@ class Runner:
         if twin is not None:
             self.sims.append(Simulation(replace(scenario, controller=twin)))
         self.recorder = recorder
+        self.recording = "" if recorder is None else str(getattr(recorder, "path", "on"))
         self.commands: queue.SimpleQueue[tuple[str, dict[str, Any]]] = queue.SimpleQueue()
         self.paused = False
         self.fault = ""
@@ -291,6 +293,10 @@ class Runner:
                     stretch *= DRAG_MAX_STRETCH / n
                 force = DRAG_STIFFNESS * stretch - DRAG_DAMPING * vel
                 s.push(d.link, force, DT, d.point_local, tag="drag")
+                if k == 0 and self.recorder is not None:  # the spring depends on the state: log it
+                    self.recorder.record_action(s.tick_count, "drag", {
+                        "link": d.link, "force": force.tolist(), "duration": DT,
+                        "point": d.point_local.tolist(), "tag": "drag"})
 
     def drag_force(self, arm: int = 0) -> np.ndarray:
         """Total mouse-spring force on arm `arm` in the last tick, N (zeros if none)."""
@@ -314,7 +320,9 @@ class Runner:
                 self.notices.put(f"{name}: {e}")
                 continue
             if self.recorder is not None:
-                self.recorder.record_action(self.sim.tick_count, name, data)
+                rec = recorded_action(name, data, self)
+                if rec is not None:
+                    self.recorder.record_action(self.sim.tick_count, rec[0], rec[1])
 
     def _apply(self, name: str, d: dict[str, Any]) -> None:
         """Apply one command on the sim thread. Names and data are the GUI's vocabulary."""
@@ -391,6 +399,8 @@ class Runner:
                 del self.drags[key]
         elif name == "twin":
             self._set_twin(d.get("controller"))
+        elif name == "record":
+            self._record(d.get("path"))
         else:
             raise ValueError(f"unknown command {name!r}")
         self._dirty = True  # show the change in the next snapshot even if no tick runs
@@ -413,6 +423,28 @@ class Runner:
         pos, R = s.model.link_poses(s.plant.q)[link - 1]
         local = R.T @ (point_world - pos)
         self.drags[key] = Drag(link, local, cursor.copy(), [None] * len(self.sims))
+
+    def _record(self, path: str | None) -> None:
+        """Start (path) or stop (None) recording arm A; a start resets to q0 first, so the
+        recording re-simulates from its scenario, with the live settings as its first actions."""
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+            self.recording = ""
+        if path is None:
+            return
+        from app.recording import Recorder  # optional: only when a recording is asked for
+
+        self._reset()
+        s = self.sim
+        try:
+            rec = Recorder.open(path, s.scenario, {"source": "tsdob serve"})
+        except OSError as e:
+            raise ValueError(f"cannot record to {path}: {e}") from None
+        self.recorder = rec
+        self.recording = str(path)
+        for name, data in live_settings(s):
+            rec.record_action(s.tick_count, name, data)
 
     def _set_twin(self, controller: Controller | None) -> None:
         if len(self.sims) > 1:
@@ -465,7 +497,7 @@ class Runner:
             history=hist, trace=self.history["trace"].view(), paused=self.paused,
             fault=self.fault, speed=self.speed, task=self.sim.task, rtf=self.rtf(),
             overruns=self.overruns, ticks_per_batch=tpb, dragging=bool(self.drags),
-            version=self._version)
+            recording=self.recording, version=self._version)
 
     def close(self) -> None:
         for s in self.sims:
@@ -473,6 +505,57 @@ class Runner:
         if self.recorder is not None:
             self.recorder.close()
             self.recorder = None
+
+
+def live_settings(s: Simulation) -> list[tuple[str, dict[str, Any]]]:
+    """Arm `s`'s live parameters as recording actions (app.recording.actions vocabulary)."""
+    law, dob, fr, nz = s.law, s.dob, s.plant.friction, s.plant.noise
+    return [
+        ("observer", {"mode": s.mode}),
+        ("cutoff", {"cutoff_hz": float(dob.q.cutoff_hz)}),
+        ("lumped", {"mass": dob.lumped.mass.tolist(), "damping": dob.lumped.damping.tolist()}),
+        ("gains", {"K": law.K.tolist(), "B": law.B.tolist()}),
+        ("null", {"damping": float(law.null_damping), "stiffness": float(law.null_stiffness)}),
+        ("friction", {"viscous": fr.viscous, "coulomb": fr.coulomb}),
+        ("noise", {"q_std": nz.q_std, "v_std": nz.v_std}),
+        ("task", {"task": s.task, "target": s.reach.target.tolist() if s.task == "reaching" else None}),
+    ]
+
+
+def recorded_action(name: str, d: dict[str, Any], r: Runner) -> tuple[str, dict[str, Any]] | None:
+    """A runner command in the recording's action vocabulary (see app.recording.actions), or None.
+
+    Only what reaches arm A is recorded; drags are recorded per tick as "drag" actions by
+    the spring itself, and step/twin change nothing a re-simulation needs."""
+    if d.get("arm") not in (None, 0):
+        return None
+    if name in ("pause", "resume"):
+        return name, {}
+    if name == "speed":
+        return "speed", {"value": r.speed}
+    if name == "push":
+        return "push", {"link": int(d["link"]), "force": [float(f) for f in d["force"]],
+                        "duration": float(d["duration"]), "point": None, "tag": "gui"}
+    if name == "obstacle":
+        ob: Obstacle = d["obstacle"]
+        return ("drop" if ob.mass > 0 else "obstacle"), asdict(ob)
+    if name == "clear_obstacles":
+        return "note", {"text": "obstacles cleared (the recording's action set cannot replay this)"}
+    if name == "observer":
+        return "observer", {"mode": d["mode"]}
+    if name == "cutoff":
+        return "cutoff", {"cutoff_hz": float(d["hz"])}
+    if name in ("lumped", "gains", "friction", "noise"):
+        return name, {k: v for k, v in d.items() if k != "arm"}
+    if name == "null":
+        return "null", {"damping": float(d["damping"]), "stiffness": None}
+    if name == "task":
+        return "task", {"task": d["mode"], "target": d.get("target")}
+    if name == "reset":
+        return "reset", {"scenario": None}
+    if name == "load":
+        return "reset", {"scenario": to_dict(d["scenario"])}
+    return None
 
 
 class RealTimeThread:

@@ -19,7 +19,7 @@ import viser
 import viser.uplot
 
 from app.control.observer import DiscreteQ
-from app.paths import ASSETS
+from app.paths import ASSETS, RECORDINGS
 from app.plant import DT
 from app.runtime.loop import RealTimeThread, Runner, Snapshot
 from app.scenario import OBSERVER_MODES, Controller, Obstacle, ScenarioError, load
@@ -190,6 +190,9 @@ class App:
             self.task = gui.add_dropdown("Mode", ("regulation", "reaching"), initial_value=sc.mode)
             self.scenario_path = gui.add_text("Scenario file", initial_value="scenarios/")
             self.load = gui.add_button("Load scenario")
+            self.record_path = gui.add_text("Record to", initial_value="")
+            self.record = gui.add_button("Record")
+            self.stop_record = gui.add_button("Stop recording")
         with tabs.add_tab("Perturb"):
             self.push_link = gui.add_dropdown("Push link", LINKS, initial_value="link4")
             self.push_dir = gui.add_vector3("Push direction", initial_value=(0.0, 1.0, 0.0), step=0.1)
@@ -273,6 +276,8 @@ class App:
         self.step.on_click(lambda _: r.submit("step", n=1))
         self.reset.on_click(lambda _: self._reset())
         self.load.on_click(lambda _: void(self.load_scenario(self.scenario_path.value)))
+        self.record.on_click(lambda _: self.start_recording())
+        self.stop_record.on_click(lambda _: r.submit("record", path=None))
         self.task.on_update(lambda _: r.submit(
             "task", mode=self.task.value,
             target=self._target.tolist() if self.task.value == "reaching" else None))
@@ -364,6 +369,15 @@ class App:
         return replace(base, K=tuple(self.K.value), B=tuple(self.B.value),  # type: ignore[arg-type]
                        null_damping=float(self.null.value), observer=self.twin_observer.value,
                        cutoff_hz=float(self.twin_cutoff.value))
+
+    def start_recording(self) -> None:
+        """Record arm A from a reset to `Record to` (default recordings/session-<UTC time>.mcap)."""
+        path = self.record_path.value.strip()
+        if not path:
+            path = str(RECORDINGS / time.strftime("session-%Y%m%d-%H%M%S.mcap", time.gmtime()))
+            self.record_path.value = path
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self.runner.submit("record", path=path)
 
     def _reset(self) -> None:
         self.runner.submit("reset")
@@ -504,7 +518,7 @@ class App:
         self.status.content = (
             f"**sim time {s.t:.3f} s** · {state} · real-time factor {s.rtf:.3f} "
             f"(speed {s.speed:.2f}x) · tick overruns {s.overruns} · clients connected {n_clients} · "
-            f"observer {arms}")
+            f"observer {arms}" + (f" · recording {s.recording}" if s.recording else ""))
         if s.fault:
             self.fault.content = f"**Simulation stopped:** {s.fault}. Press **Reset** to start again."
             self.fault.visible = True

@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _recorder(path: Path, scenario: Scenario) -> Any:
-    from app.recording import Recorder  # type: ignore[attr-defined]
+    from app.recording import Recorder
 
     return Recorder.open(path, scenario, {"source": "tsdob serve"})
 
@@ -43,8 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.record:
         try:
             recorder = _recorder(args.record, scenario)
-        except ImportError as e:
-            print(f"tsdob serve: recording is not available: {e}", file=sys.stderr)
+        except (ImportError, OSError) as e:
+            print(f"tsdob serve: cannot record to {args.record}: {e}", file=sys.stderr)
             return 2
     runner = Runner(scenario, twin=twin, recorder=recorder)
     from app.server.app import serve
