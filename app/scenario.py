@@ -299,9 +299,26 @@ def load(path: str | Path) -> Scenario:
 
 
 def to_dict(s: Scenario) -> dict[str, Any]:
-    """The scenario as plain data (for recordings and results files)."""
+    """The scenario as plain data in the scenario file's own shape (for recordings and
+    results files): ``parse(to_dict(s))`` gives ``s`` back (but for `source`), also after a
+    JSON round trip. Tuples become lists, an unset push point is left out (TOML has no
+    null), and the lumped model sits under ``observer.lumped`` as in the file."""
     from dataclasses import asdict
 
-    d = asdict(s)
+    def plain(v: Any) -> Any:
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items() if x is not None}
+        if isinstance(v, list | tuple):
+            return [plain(x) for x in v]
+        return v
+
+    d = plain(asdict(s))
     d.pop("source")
-    return d
+    lumped = d.pop("lumped")
+    out: dict[str, Any] = {}
+    for f in fields(Scenario):  # keep the file's order, the lumped model where it was
+        if f.name == "lumped":
+            out["observer"] = {"lumped": lumped}
+        elif f.name in d:
+            out[f.name] = d[f.name]
+    return out
