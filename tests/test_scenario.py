@@ -139,7 +139,7 @@ def test_bad_toml_names_file_and_line(tmp_path: Path) -> None:
 
 def test_missing_file_is_a_scenario_error(tmp_path: Path) -> None:
     f = tmp_path / "nowhere.toml"
-    with pytest.raises(ScenarioError, match="nowhere.toml: cannot read"):
+    with pytest.raises(ScenarioError, match=r"nowhere\.toml: cannot read"):
         load(f)
 
 
