@@ -204,7 +204,7 @@ def parse(data: dict[str, Any], source: str = "<dict>") -> Scenario:
     """Validate a decoded TOML document into a Scenario."""
     cx = _Ctx(source)
     n = cx.number
-    pos = {"lo": 0.0}
+    pos: dict[str, Any] = {"lo": 0.0}
     robot = lambda w, v: _build(cx, w, v, Robot, {
         "q0_deg": lambda w, v: cx.vector(w, v, 7, lo=-360, hi=360),
         "torque_limit": lambda w, v: n(w, v, **pos)})
