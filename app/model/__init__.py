@@ -131,6 +131,7 @@ class ArmModel:
         self._Md = np.zeros((NV, NV))
         self._YMd = np.zeros((3, NV))
         self._W = np.zeros((3, 3))
+        self._tau7 = np.zeros(NV)
 
     @classmethod
     def from_urdf(cls, urdf: Path = ARM_URDF) -> ArmModel:
@@ -220,9 +221,30 @@ class ArmModel:
         """3x7 Jacobian of a point fixed to `link` (1..7) given in world coordinates.
 
         Expects kinematics at q to be current (call after `update` or `link_poses`)."""
-        fid = self.link_ids[link - 1]
         pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
+        return self._point_jacobian_now(link, point_world)
+
+    def external_torque(self, q: np.ndarray, wrenches: list[tuple[int, np.ndarray, np.ndarray]],
+                        out: np.ndarray) -> np.ndarray:
+        """tau_e of eq. (1), the paper's sign (a load): -sum J_p(q)^T F into `out` (7,).
+
+        `wrenches` are (link 1..7, point world (3,), force world (3,)); the same numbers as
+        summing `point_jacobian` products, with the kinematics at q computed once."""
+        out[:] = 0.0
+        if not wrenches:
+            return out
+        m, d = self.model, self.data
+        pin.computeJointJacobians(m, d, q)
+        pin.updateFramePlacements(m, d)
+        buf = self._tau7
+        for link, point, force in wrenches:
+            np.dot(self._point_jacobian_now(link, point).T, force, out=buf)
+            out -= buf
+        return out
+
+    def _point_jacobian_now(self, link: int, point_world: np.ndarray) -> np.ndarray:
+        fid = self.link_ids[link - 1]
         J6 = pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED)
         rx, ry, rz = (point_world - self.data.oMf[fid].translation).tolist()
         # v_point = v_origin + w x r = Jv - r x Jw, the cross product row by row (np.cross's

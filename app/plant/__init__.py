@@ -218,8 +218,12 @@ class Plant:
             link = self._link_of_index.get(cp[3])
             if link is None:
                 continue  # the torso is fixed: contacts on it load no joint
-            # force on A (the arm): normal along contactNormalOnB (B -> A), plus friction
-            f = cp[9] * np.array(cp[7]) + cp[10] * np.array(cp[11]) + cp[12] * np.array(cp[13])
+            # force on A (the arm): normal along contactNormalOnB (B -> A), plus friction;
+            # per component in Python floats, the same products and sums as the vector form
+            fn, n, f1, d1, f2, d2 = cp[9], cp[7], cp[10], cp[11], cp[12], cp[13]
+            f = np.array([fn * n[0] + f1 * d1[0] + f2 * d2[0],
+                          fn * n[1] + f1 * d1[1] + f2 * d2[1],
+                          fn * n[2] + f1 * d1[2] + f2 * d2[2]])
             self.wrenches.append((link, np.array(cp[5]), f))
 
     def close(self) -> None:

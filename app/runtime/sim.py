@@ -66,7 +66,6 @@ class Simulation:
         self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
         self._events: list[tuple[int, int, object]] = []
         self._vabs = np.zeros(NV)  # tick() buffers
-        self._tau_e = np.zeros(NV)
         self.out = TickOutput(0.0, np.zeros(NV), np.zeros(NV), np.zeros(NV), np.zeros(3),
                               np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
         self.reset()
@@ -221,10 +220,7 @@ class Simulation:
 
     def _external_torque_into(self, wrenches: list[tuple[int, np.ndarray, np.ndarray]],
                               tau: np.ndarray) -> None:
-        tau[:] = 0.0
-        q, jac, buf = self.plant.q, self.model.point_jacobian, self._tau_e
-        for link, point, force in wrenches:
-            tau -= np.dot(jac(q, link, point).T, force, out=buf)
+        self.model.external_torque(self.plant.q, wrenches, tau)
 
     def close(self) -> None:
         self.plant.close()
