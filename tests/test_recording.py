@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -43,7 +44,8 @@ N_TICKS = 400
 
 
 def _scenario() -> Scenario:
-    return Scenario(duration=0.4, seed=5, push=(Push(link=7, force=(0.0, 4.0, 0.0), start=0.05, duration=0.1),),
+    push = Push(link=7, force=(0.0, 4.0, 0.0), start=0.05, duration=0.1)
+    return Scenario(duration=0.4, seed=5, push=(push,),
                     obstacle=(Obstacle(shape="sphere", size=(0.04,), position=(0.45, -0.15, 1.3), mass=0.3,
                                        start=0.02),))
 
@@ -168,7 +170,7 @@ def test_crash_safety_sigkill(tmp_path: Path) -> None:
         if line.startswith("tick "):
             last = int(line.split()[1].split("/")[0])
     assert 2500 <= last < 60_000
-    with pytest.raises(RecordingError, match="truncated.*--salvage"):
+    with pytest.raises(RecordingError, match=r"truncated.*--salvage"):
         load(path)
     rec = load(path, salvage=True)
     assert not rec.complete and rec.problem
@@ -191,7 +193,8 @@ BAD_CASES = {
     "text": ("not an MCAP file", lambda good: b"t_s,q1_rad\n0.001,0.0\n"),
     "truncated": ("truncated", lambda good: good[: len(good) * 2 // 3]),
     "truncated-header": ("truncated", lambda good: good[:5]),
-    "corrupted": ("corrupted", lambda good: good[:2000] + bytes(b ^ 0x5A for b in good[2000:2016]) + good[2016:]),
+    "corrupted": ("corrupted",
+                  lambda good: good[:2000] + bytes(b ^ 0x5A for b in good[2000:2016]) + good[2016:]),
 }
 
 
@@ -291,6 +294,7 @@ def test_export_viser(session: tuple[Path, list[dict[str, np.ndarray]]], tmp_pat
 
 def test_player_timeline(session: tuple[Path, list[dict[str, np.ndarray]]]) -> None:
     import viser
+    import viser.transforms as vtf
 
     from app.recording.replay import Player, _free_port
 
@@ -307,6 +311,7 @@ def test_player_timeline(session: tuple[Path, list[dict[str, np.ndarray]]]) -> N
         assert player._k == 100 and player.timeline.value == pytest.approx(rec.t[100])
         pos, R = player.scene.model.link_poses(rec.q[100])[6]
         assert np.allclose(player.scene.links[6].position, pos)
+        assert np.allclose(vtf.SO3(np.asarray(player.scene.links[6].wxyz)).as_matrix(), R)
         assert np.allclose(player.scene.ee.position, rec.x[100])
         player.advance(10.0)  # past the end: stops at the last tick
         assert player._k == rec.n - 1 and not player.playing
@@ -330,3 +335,40 @@ def test_golden_recording_reads_with_known_contents() -> None:
     assert rec.mode[199] == 2 and rec.mode[200] == 1 and rec.cutoff_hz[300] == 10.0
     assert abs(rec.f_ext[150, 1]) > 1.0 and np.abs(rec.f_ext[:100]).max() == 0.0  # push from 0.1 s
     assert rec.obstacles and rec.obstacles[0]["obstacles"][0]["shape"] == "box"
+
+
+STATUS_T = re.compile(r"t = ([0-9.]+) s, observer")
+
+
+@pytest.mark.browser
+def test_replay_and_html_export_in_chromium(tmp_path: Path) -> None:
+    """`tsdob replay` in a real browser: Play moves the playhead; the standalone .html export
+    opens from disk with viser's playback bar and no page error."""
+    from browser_util import ServerProcess, free_port, launch_chromium, page_text, tsdob_command, wait_until
+    from playwright.sync_api import sync_playwright
+
+    html = tmp_path / "golden.html"
+    assert tsdob(["export", str(GOLDEN), "--html", str(html)]) == 0
+    port = free_port()
+    server = ServerProcess.start([*tsdob_command(), "replay", str(GOLDEN), "--port", str(port)], port,
+                                 tmp_path / "replay.log")
+    try:
+        with sync_playwright() as p:
+            browser = launch_chromium(p)
+            page = browser.new_page()
+            page.goto(server.url)
+            wait_until(page, "the replay GUI", lambda: "golden.mcap" in page_text(page) and
+                       STATUS_T.search(page_text(page)))
+            t0 = float(STATUS_T.search(page_text(page)).group(1))  # type: ignore[union-attr]
+            page.get_by_role("button", name="Play / pause").click(force=True)  # past the WebGL notice
+            wait_until(page, "the playhead to move", lambda: float(
+                STATUS_T.search(page_text(page)).group(1)) > t0 + 0.05)  # type: ignore[union-attr]
+            errors: list[str] = []
+            page2 = browser.new_page()
+            page2.on("pageerror", lambda e: errors.append(str(e)))
+            page2.goto(html.as_uri())
+            wait_until(page2, "the playback scene", lambda: page2.locator("canvas").count() > 0)
+            assert not errors
+            browser.close()
+    finally:
+        assert server.stop() == 0, server.log()

@@ -116,13 +116,14 @@ def cmd_export(argv: list[str]) -> int:
     ap = _Parser(prog="tsdob export", description="Export a recording.")
     ap.add_argument("path")
     ap.add_argument("--viser", metavar="OUT.viser", help="3-D playback file for viser's static client")
+    ap.add_argument("--html", metavar="OUT.html", help="standalone 3-D playback page (opens from disk)")
     ap.add_argument("--csv", metavar="OUT_DIR", help="one CSV per signal group")
     ap.add_argument("--fps", type=float, default=30.0, help="frames per second in the .viser file")
     ap.add_argument("--salvage", action="store_true", help="accept a truncated (crashed) recording")
     a = ap.parse_args(argv)
-    if not a.viser and not a.csv:
-        raise _Usage("tsdob export: give --viser OUT.viser and/or --csv OUT_DIR")
-    for out in (a.viser, a.csv):
+    if not a.viser and not a.csv and not a.html:
+        raise _Usage("tsdob export: give --viser OUT.viser, --html OUT.html and/or --csv OUT_DIR")
+    for out in (a.viser, a.html, a.csv):
         if out and Path(out).exists():
             raise RecordingError(f"{out}: already exists; export never overwrites")
     rec = _load(a.path, a.salvage)
@@ -131,12 +132,14 @@ def cmd_export(argv: list[str]) -> int:
 
         files = write_csv(rec, Path(a.csv))
         print(f"wrote {len(files)} files to {a.csv}")
-    if a.viser:
+    if a.viser or a.html:
         from .replay import export_viser
 
-        size = export_viser(rec, Path(a.viser), a.fps)
-        print(f"wrote {a.viser} ({size / 1e6:.2f} MB); open it with viser's static client, "
-              f"see docs/RECORDING.md")
+        size = export_viser(rec, Path(a.viser) if a.viser else None, a.fps,
+                            Path(a.html) if a.html else None)
+        for out in (a.viser, a.html):
+            if out:
+                print(f"wrote {out} (scene {size / 1e6:.2f} MB); how to open it: docs/RECORDING.md")
     return 0
 
 

@@ -8,7 +8,10 @@ trace, the reference, the estimated (blue) and true (red) external force at the 
 
 from __future__ import annotations
 
+import base64
 import bisect
+import contextlib
+import io
 import os
 import socket
 import tempfile
@@ -37,6 +40,8 @@ TRACE_S = 3.0  # s of hand trace shown behind the current time
 PLOT_WINDOW_S = 4.0  # s of history in the plots
 PLOT_POINTS = 400  # points per plotted series (decimated)
 PUBLISH_HZ = 30.0  # scene updates per second while playing
+CAMERA_POSITION = (1.4, -1.4, 1.6)  # m: the arm from its front right
+CAMERA_LOOK_AT = (0.25, 0.0, 0.9)
 SPEEDS = ("0.1", "0.25", "0.5", "1", "2", "4")
 
 
@@ -116,12 +121,16 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def export_viser(rec: Recording, out: Path, fps: float = 30.0) -> int:
-    """Write a .viser playback file (viser's static client plays it). Returns its size."""
-    out = Path(out)
-    if out.exists():
-        raise RecordingError(f"{out}: already exists; export never overwrites")
-    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+def export_viser(rec: Recording, out: Path | None, fps: float = 30.0, html: Path | None = None) -> int:
+    """Write a .viser playback file (viser's static client plays it, `?playbackPath=`) and/or
+    a standalone .html (viser's client with the same bytes embedded: opens from disk).
+    Returns the size of the serialized scene."""
+    targets = [p for p in (out, html) if p is not None]
+    for p in targets:
+        if p.exists():
+            raise RecordingError(f"{p}: already exists; export never overwrites")
+    with contextlib.redirect_stdout(io.StringIO()):  # viser prints its banner even when quiet
+        server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     try:
         scene = ReplayScene(server, rec)
         scene.show(0)
@@ -132,17 +141,39 @@ def export_viser(rec: Recording, out: Path, fps: float = 30.0) -> int:
             ser.insert_sleep(step / 1000.0)
         data = ser.serialize()
     finally:
-        server.stop()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", dir=out.parent)
+        with contextlib.redirect_stdout(io.StringIO()):
+            server.stop()
+    if out is not None:
+        _write_new(out, data)
+    if html is not None:
+        _write_new(html, _standalone_html(data).encode())
+    return len(data)
+
+
+def _standalone_html(scene: bytes) -> str:
+    """viser's built client with `scene` in window.__VISER_EMBED_DATA__, which its App reads
+    instead of a websocket (viser 1.1's embed mode)."""
+    client = (Path(viser.__file__).parent / "client" / "build" / "index.html").read_text()
+    data = base64.b64encode(scene).decode("ascii")
+    script = f'<script>window.__VISER_EMBED_DATA__="{data}";</script>'
+    at = client.index("</head>")
+    return client[:at] + script + client[at:]
+
+
+def _write_new(path: Path, data: bytes) -> None:
+    """Write via a temporary name; link it into place so an existing file is never replaced."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.chmod(tmp, 0o644)  # mkstemp's 0600 would not be shareable
-        os.link(tmp, out)  # fails if `out` appeared meanwhile: never overwrite
+        try:
+            os.link(tmp, path)
+        except FileExistsError:
+            raise RecordingError(f"{path}: already exists; export never overwrites") from None
     finally:
         os.unlink(tmp)
-    return len(data)
 
 
 class Player:
@@ -238,4 +269,6 @@ class Player:
 
 def serve(rec: Recording, host: str, port: int) -> tuple[viser.ViserServer, Player]:
     server = viser.ViserServer(host=host, port=port, verbose=False)
+    server.initial_camera.position = CAMERA_POSITION
+    server.initial_camera.look_at = CAMERA_LOOK_AT
     return server, Player(server, rec)
