@@ -85,7 +85,7 @@ def inv3_spd(A: np.ndarray) -> np.ndarray:
 
 
 def _inv3_spd_into(A: np.ndarray, out: np.ndarray) -> None:
-    """`inv3_spd(A)` written into `out` (3x3), the same arithmetic, no temporaries."""
+    """`inv3_spd(A)` written into `out` (3x3, C-contiguous), the same arithmetic, no temporaries."""
     (a, b, c), (_, e, f), (_, _, i) = A.tolist()
     c00 = e * i - f * f
     c01 = c * f - b * i
@@ -100,7 +100,7 @@ def _inv3_spd_into(A: np.ndarray, out: np.ndarray) -> None:
     c01 *= r
     c02 *= r
     c12 *= r
-    out[:] = ((c00 * r, c01, c02), (c01, c11 * r, c12), (c02, c12, c22 * r))
+    out.ravel()[:] = (c00 * r, c01, c02, c01, c11 * r, c12, c02, c12, c22 * r)
 
 
 class ArmModel:
@@ -114,10 +114,12 @@ class ArmModel:
         self.ee_id = model.getFrameId(ee_frame)
         self.link_ids = tuple(model.getFrameId(n) for n in LINK_NAMES)
         self.terms = TaskTerms()
-        self._lower = np.tril_indices(NV, -1)
         # Hot-path state (update runs at 1 kHz): Pinocchio's Data arrays are fixed-size,
         # so views of them stay valid, and every intermediate has a preallocated buffer.
-        self._upper = np.triu(np.ones((NV, NV), bool))  # crba / computeMinverse fill this
+        # crba / computeMinverse fill the upper triangle; entry (i, j) of the symmetric
+        # matrix is entry max(i,j)*NV + min(i,j) of the transpose's flat (C-order) data
+        i, j = np.indices((NV, NV))
+        self._sym = (np.maximum(i, j) * NV + np.minimum(i, j)).ravel()
         self._x_ee = self.data.oMf[self.ee_id].translation  # a view into data.oMf
         self._Y = np.zeros((NV, 3))  # M^-1 J^T
         self._A = np.zeros((3, 3))  # J M^-1 J^T
@@ -163,11 +165,9 @@ class ArmModel:
         dot(J, v, out=t.xd)
 
         pin.crba(m, d, q)  # upper triangle only: mirror it
-        np.copyto(t.M, d.M.T)
-        np.copyto(t.M, d.M, where=self._upper)
+        t.M.ravel()[:] = d.M.T.ravel()[self._sym]
         pin.computeMinverse(m, d, q)  # upper triangle only
-        np.copyto(t.Minv, d.Minv.T)
-        np.copyto(t.Minv, d.Minv, where=self._upper)
+        t.Minv.ravel()[:] = d.Minv.T.ravel()[self._sym]
         t.g[:] = pin.computeGeneralizedGravity(m, d, q)
 
         Y = self._Y
