@@ -256,12 +256,15 @@ def test_client_disconnect_mid_drag_releases_the_force(app: App) -> None:
                 app.runner.advance(0.001)
             force = app.runner.drag_force()
             assert force[1] > 5.0  # pulled toward the cursor (+y)
+            app.runner.publish()
+            app.publish()
+            assert app.spring.visible  # the spring is drawn from the grab point to the cursor
         # leaving the block closes the socket mid-drag: no "end" was ever sent
 
     asyncio.run(drag_and_vanish())
     wait_for(lambda: not app.runner.drags, "the drag to be released", app)
-    app.runner.advance(0.002)
-    assert np.array_equal(app.runner.drag_force(), np.zeros(3))
+    run(app, 0.01)
+    assert np.array_equal(app.runner.drag_force(), np.zeros(3)) and not app.spring.visible
 
 
 def test_cli_smoke(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -115,6 +115,7 @@ class Snapshot:
     overruns: int
     ticks_per_batch: float
     dragging: bool
+    springs: np.ndarray  # (n, 2, 3): grab point on arm A, cursor (one per active mouse spring), m
     recording: str  # path being recorded to, "" when not recording
     version: int  # increments with every snapshot
 
@@ -491,13 +492,20 @@ class Runner:
             for body, ob, pos, orn in self.sim.plant.obstacle_poses())
         hist = {k: r.view() for k, r in self.history.items() if k != "trace"}
         tpb = self._batch_ticks / self._batches if self._batches else 0.0
+        springs = np.zeros((len(self.drags), 2, 3))
+        if self.drags:
+            poses = self.sim.model.link_poses(self.sim.plant.q)
+            for i, d in enumerate(self.drags.values()):
+                pos, R = poses[d.link - 1]
+                springs[i, 0] = pos + R @ d.point_local
+                springs[i, 1] = d.cursor
         return Snapshot(
             t=self.sim.time, tick=self.sim.tick_count,
             arms=tuple(self._arm_view(s) for s in self.sims), obstacles=obstacles,
             history=hist, trace=self.history["trace"].view(), paused=self.paused,
             fault=self.fault, speed=self.speed, task=self.sim.task, rtf=self.rtf(),
             overruns=self.overruns, ticks_per_batch=tpb, dragging=bool(self.drags),
-            recording=self.recording, version=self._version)
+            springs=springs, recording=self.recording, version=self._version)
 
     def close(self) -> None:
         for s in self.sims:

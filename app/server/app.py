@@ -553,6 +553,12 @@ class App:
             self.trace.visible = False
         for k in range(2):
             self._arrows(k, s.arms[k].arrows if k < len(s.arms) else np.zeros((0, 2, 3)))
+        if len(s.springs):  # the mouse spring: grab point to cursor
+            self.spring.points = s.springs.astype(np.float32)
+            self.spring.colors = np.full((len(s.springs), 2, 3), (250, 210, 40), np.uint8)
+            self.spring.visible = True
+        elif self.spring.visible:
+            self.spring.visible = False
         reaching = s.task == "reaching"
         if self.target.visible != reaching:
             self.target.visible = reaching

@@ -20,6 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--twin", choices=OBSERVER_MODES, help="add a see-through twin arm on this observer")
     p.add_argument("--record", type=Path, help="record the session to this .mcap file")
     p.add_argument("--verbose", action="store_true", help="viser's connection log")
+    p.add_argument("--log-status", type=float, default=0.0, metavar="S",
+                   help="print sim time, real-time factor, overruns and clients every S seconds")
     return p
 
 
@@ -54,7 +56,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"tsdob serve: open http://{shown}:{args.port} in a browser (Ctrl-C to stop)", flush=True)
     try:
         while True:
-            time.sleep(1.0)
+            time.sleep(args.log_status or 1.0)
+            if args.log_status:
+                snap = runner.snapshot
+                print(f"status: wall {time.monotonic():.3f} s, sim time {snap.t:.3f} s, "
+                      f"overruns {snap.overruns}, clients {len(app.server.get_clients())}, "
+                      f"frames {app.frames}", flush=True)
     except KeyboardInterrupt:
         pass
     finally:
