@@ -65,14 +65,15 @@ def main(argv: list[str] | None = None) -> int:
         rec.close()
         t_rec += time.perf_counter() - t1
         size = os.path.getsize(path)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         loaded = load(path)
-        t_load = time.perf_counter() - t1
+        t_load, c_load = time.perf_counter() - t1, time.process_time() - c1
         assert loaded.n == n
     sim.close()
     print(f"{a.minutes:g} min at 1 kHz = {n} ticks: {size / 1e6:.1f} MB "
           f"({size / n:.1f} B/tick, limit 100 MB for 10 min)")
-    print(f"record_tick: {1e6 * t_rec / n:.1f} us/tick; load: {t_load:.2f} s (limit 2 s for 10 min)")
+    print(f"record_tick: {1e6 * t_rec / n:.1f} us/tick; load: {t_load:.2f} s wall, {c_load:.2f} s CPU "
+          f"(limit 2 s for 10 min)")
     return 0
 
 

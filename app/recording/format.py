@@ -41,7 +41,7 @@ OBSTACLES_TOPIC = "/tsdob/obstacles"
 TICKS_ENCODING = "tsdob.columns"
 TICKS_SCHEMA = "tsdob.TickBatch"
 
-BATCH_TICKS = 100  # ticks per /tsdob/ticks message (0.1 s at 1 kHz)
+BATCH_TICKS = 500  # ticks per /tsdob/ticks message (0.5 s at 1 kHz)
 FLUSH_TICKS = 1000  # finish an MCAP chunk at least every 1000 ticks ...
 FLUSH_WALL_S = 1.0  # ... and at least every wall-clock second: a crash loses <= 1 s
 OBSTACLE_DECIMATION = 10  # obstacle poses at 100 Hz: enough to draw them, 10x smaller
