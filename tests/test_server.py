@@ -309,3 +309,42 @@ def test_record_button_records_a_session_that_resimulates(app: App, tmp_path: Pa
     # re-simulation starts from a fresh one; they differ by round-off (~1e-14) only.
     assert result.ticks == 400 and result.stopped is None
     assert all(d.max_abs < 1e-9 for d in result.diffs), result.diffs
+
+
+def test_reaching_mode_and_dragging_the_target_gizmo_restarts_the_reach(app: App) -> None:
+    from viser._messages import (
+        TransformControlsDragEndMessage,
+        TransformControlsDragStartMessage,
+        TransformControlsUpdateMessage,
+    )
+
+    app.task.value = "reaching"
+    run(app, 0.05)
+    assert app.runner.sim.task == "reaching" and app.target.visible
+    new_target = (0.45, -0.30, 0.95)
+
+    async def drag_gizmo() -> None:
+        url = f"ws://127.0.0.1:{app.port}"  # type: ignore[attr-defined]
+        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+                                      max_size=None) as ws:
+            cam = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, 0.0, 1.0), fov=1.0,
+                                      near=0.01, far=100.0, image_height=600, image_width=800,
+                                      look_at=(0.0, 0.0, 1.0), up_direction=(0.0, 0.0, 1.0))
+            for m in (cam, TransformControlsDragStartMessage(name="/target"),
+                      TransformControlsUpdateMessage(name="/target", wxyz=(1.0, 0.0, 0.0, 0.0),
+                                                     position=new_target),
+                      TransformControlsDragEndMessage(name="/target")):
+                await ws.send(msgspec.msgpack.encode(m.as_serializable_dict()))
+            t0 = time.monotonic()
+            while not np.allclose(app.runner.sim.reach.target, new_target):
+                app.runner.advance(0.001)
+                await asyncio.sleep(0.005)
+                assert time.monotonic() - t0 < WAIT_S, "the new target never reached the runner"
+
+    asyncio.run(drag_gizmo())
+    x0 = app.runner.snapshot.arms[0].x.copy()
+    run(app, 1.5)
+    x1 = app.runner.snapshot.arms[0].x
+    d0, d1 = np.linalg.norm(x0 - new_target), np.linalg.norm(x1 - new_target)
+    assert d1 < 0.5 * d0  # the hand heads for the dragged target
+    assert np.allclose(app.runner.snapshot.arms[0].x_ref, new_target)
