@@ -324,3 +324,26 @@ def test_same_scenario_twice_is_bit_identical() -> None:
     assert np.abs(a["f_ext"]).max() > 0.1  # pushes and contact really happened
     c = _trajectory(replace(s, seed=8), 250)  # only the noise seed differs
     assert not np.array_equal(a["q"], c["q"])
+
+
+def test_simulation_ground_truth_tau_ext_matches_the_residual(model: ArmModel) -> None:
+    """Simulation.tau_ext (paper sign, a load) = tau + tau_fric - (M a + C v + g) at the state
+    the step started from, and f_ext = J_M+^T tau_ext, with pushes and a dropped sphere."""
+    s = Scenario(push=(Push(link=4, force=(0.0, 30.0, -10.0), start=0.0, duration=0.3),),
+                 obstacle=(Obstacle(shape="sphere", size=(0.04,), position=(0.2, -0.14, 0.89), mass=0.5),))
+    sim = Simulation(s)
+    try:
+        hits = 0
+        for k in range(300):
+            q, v = sim.plant.q.copy(), sim.plant.v.copy()
+            o = sim.tick()
+            n_wrenches = len(sim.plant.wrenches)
+            hits += n_wrenches > 1
+            res = _residual(model, q, v, sim.plant.v.copy(), sim.plant.tau_applied, sim.plant.tau_fric)
+            scale = 1.0 + float(np.abs(res).max())
+            assert_close(sim.tau_ext, -res, atol=RESIDUAL_ATOL * scale, what=f"tau_ext at tick {k}")
+            t = model.update(q, v)
+            assert_close(o.f_ext, t.JMpinv.T @ sim.tau_ext, atol=1e-9 * scale, what=f"f_ext at tick {k}")
+        assert hits > 10, "the sphere never landed on the arm"
+    finally:
+        sim.close()

@@ -66,6 +66,9 @@ class Simulation:
         self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
         self._events: list[tuple[int, int, object]] = []
         self._vabs = np.zeros(NV)  # tick() buffers
+        # true q at the start of the step: the wrenches act there (push points and contact
+        # points are computed before Bullet integrates), so tau_e's Jacobians are taken there
+        self._q_step = np.zeros(NV)
         self.out = TickOutput(0.0, np.zeros(NV), np.zeros(NV), np.zeros(NV), np.zeros(3),
                               np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
         self.reset()
@@ -194,6 +197,7 @@ class Simulation:
             raise SimulationUnstable(self.tick_count, "the commanded torque is not finite")
         if self.mode != "off":
             self.dob.update(f, t)
+        self._q_step[:] = plant.q
         plant.step(tau)
         self.tick_count += 1
         o.t = self.tick_count * DT
@@ -213,14 +217,14 @@ class Simulation:
         return o
 
     def _external_torque(self, wrenches: list[tuple[int, np.ndarray, np.ndarray]]) -> np.ndarray:
-        """tau_e of eq. (1), the paper's sign (a load): -sum J_p^T F at the true q."""
+        """tau_e of eq. (1), the paper's sign (a load): -sum J_p^T F at the true q the step began at."""
         tau = np.zeros(NV)
         self._external_torque_into(wrenches, tau)
         return tau
 
     def _external_torque_into(self, wrenches: list[tuple[int, np.ndarray, np.ndarray]],
                               tau: np.ndarray) -> None:
-        self.model.external_torque(self.plant.q, wrenches, tau)
+        self.model.external_torque(self._q_step, wrenches, tau)
 
     def close(self) -> None:
         self.plant.close()
