@@ -73,7 +73,8 @@ def test_meshes_out_writes_the_committed_meshes(tmp_path: Path) -> None:
         assert path.read_bytes() == (ARM_URDF.parent / "meshes" / path.name).read_bytes(), path.name
 
 
-def test_meshes_rejects_unknown_options() -> None:
-    r = _tsdob("meshes", "--bogus")
-    assert r.returncode == 2
-    assert "unrecognized arguments: --bogus" in r.stderr
+def test_meshes_rejects_unknown_options(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["meshes", "--bogus"])
+    assert exit_info.value.code == 2
+    assert "unrecognized arguments: --bogus" in capsys.readouterr().err
