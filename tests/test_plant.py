@@ -162,6 +162,36 @@ def test_link_damping_is_zeroed(model: ArmModel, make_plant: Callable[..., Plant
     assert kinetic_energy_drift(True) > 0.03
 
 
+def test_free_swing_conserves_energy(model: ArmModel, make_plant: Callable[..., Plant],
+                                     q0: np.ndarray) -> None:
+    """No torque, no friction: the arm falls from q0 and swings; kinetic plus potential energy
+    stays within 0.3 J (semi-implicit Euler's bounded error); default damping loses ~0.7 J."""
+
+    def energy_drift(restore_default_damping: bool) -> float:
+        p = make_plant()
+        if restore_default_damping:
+            for j in range(-1, pb.getNumJoints(p.robot, physicsClientId=p.client)):
+                pb.changeDynamics(p.robot, j, linearDamping=0.04, angularDamping=0.04,
+                                  physicsClientId=p.client)
+        p.reset(q0)
+
+        def energy() -> float:
+            q, v = p.q.copy(), p.v.copy()
+            return (pin.computeKineticEnergy(model.model, model.data, q, v)
+                    + pin.computePotentialEnergy(model.model, model.data, q))
+
+        e0 = energy()
+        drift = 0.0
+        for _ in range(300):
+            p.step(np.zeros(NV))
+            drift = max(drift, abs(energy() - e0))
+        assert np.abs(p.v).max() > 5.0  # it really swung
+        return drift
+
+    assert energy_drift(False) < 0.3
+    assert energy_drift(True) > 0.5
+
+
 # ------------------------------------------------------------------ pushes
 def test_push_wrench_point_force_and_duration(model: ArmModel, make_plant: Callable[..., Plant],
                                               q0: np.ndarray) -> None:
