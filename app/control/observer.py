@@ -93,7 +93,8 @@ class DiscreteQ:
         n_sq = np.array([0.0, num[1], num[0]])  # s Q numerator: b0 s + b1 s^2
         B = np.column_stack([n_q, n_sq])
         C = np.array([[0.0, 0.0, 1.0]])
-        Ad, Bd, Cd, _, _ = signal.cont2discrete((A, B, C, np.zeros((1, 2))), dt, method="zoh")
+        zoh = signal.cont2discrete((A, B, C, np.zeros((1, 2))), dt, method="zoh")
+        Ad, Bd, Cd = (np.asarray(zoh[i], float) for i in range(3))  # type: ignore[index]
         ss = np.linalg.solve(np.eye(3) - Ad, Bd)
         return cls(cutoff_hz, dt, Ad, Bd[:, 0].copy(), Bd[:, 1].copy(), Cd[0].copy(), ss)
 
