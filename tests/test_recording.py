@@ -82,6 +82,8 @@ def _session(path: Path) -> list[dict[str, np.ndarray]]:
                 rec.record_action(sim.tick_count, "pause", {})
             if k == 330:
                 rec.act(sim, "task", {"task": "reaching", "target": None})
+            if k == 360:
+                rec.act(sim, "clear_obstacles", {})
             o = sim.tick()
             rec.record_tick(o, sim)
             outs.append({name: np.array(getattr(o, name), float) for name, *_ in fmt.TICK_SIGNALS})
@@ -120,7 +122,8 @@ def test_round_trip(session: tuple[Path, list[dict[str, np.ndarray]]]) -> None:
     assert rec.lumped_mass[250, 0] == 2.0 and rec.lumped_damping[250, 1] == 0.1
     # obstacles: the scenario's sphere from tick 20, the dropped box from tick 220
     counts = {m["seq"]: len(m["obstacles"]) for m in rec.obstacles}
-    assert counts[30] == 1 and counts[230] == 2 and 10 not in counts
+    assert counts[30] == 1 and counts[230] == 2 and 10 not in counts and counts[360] == 0
+    assert max(counts) == 360  # nothing more once they are gone
 
 
 def test_resim_is_bit_identical_and_sensitive(session: tuple[Path, list[dict[str, np.ndarray]]],
@@ -139,6 +142,28 @@ def test_resim_is_bit_identical_and_sensitive(session: tuple[Path, list[dict[str
     assert tsdob(["resim", str(path)]) == 0
     out = capsys.readouterr().out
     assert "IDENTICAL" in out and "same software versions" in out
+
+
+def test_recording_started_after_a_reset_resimulates_exactly(tmp_path: Path) -> None:
+    """The app's pattern: a noisy session runs, settings change, then Record resets the sim and
+    logs the live settings and that reset; the noise sequence restarts with the reset."""
+    s = replace(_scenario(), noise=replace(_scenario().noise, q_std=1e-4, v_std=1e-2))
+    sim = Simulation(s)
+    for _ in range(150):
+        sim.tick()
+    sim.set_cutoff(33.0)
+    sim.set_observer("lumped")
+    sim.reset()
+    path = tmp_path / "later.mcap"
+    with Recorder.open(path, s) as rec:
+        rec.record_action(sim.tick_count, "cutoff", {"cutoff_hz": 33.0})
+        rec.record_action(sim.tick_count, "observer", {"mode": "lumped"})
+        rec.record_action(sim.tick_count, "reset", {"scenario": None})
+        for _ in range(200):
+            rec.record_tick(sim.tick(), sim)
+    sim.close()
+    r = resimulate(load(path))
+    assert r.identical, r.diffs
 
 
 def _child_env() -> dict[str, str]:

@@ -21,6 +21,7 @@ noise      q_std rad, v_std rad/s
 controller the `app.scenario.Controller` fields
 task       task: regulation | reaching, target [3] m or null
 reset      scenario (to_dict form) or null: back to q0 (a new scenario rebuilds)
+clear_obstacles  {}: every obstacle removed
 ========== =====================================================================
 
 Informational actions (pause, resume, speed, note, record) do not touch the physics.
@@ -38,7 +39,7 @@ from app.scenario import Controller, Friction, Lumped, Noise, Obstacle
 
 INFORMATIONAL = frozenset({"pause", "resume", "speed", "note", "record", "camera"})
 PHYSICAL = frozenset({"push", "drag", "obstacle", "drop", "observer", "cutoff", "lumped", "gains",
-                      "null", "friction", "noise", "controller", "task", "reset"})
+                      "null", "friction", "noise", "controller", "task", "reset", "clear_obstacles"})
 
 
 class ActionError(ValueError):
@@ -97,6 +98,8 @@ def _apply(sim: Simulation, name: str, d: dict[str, Any]) -> None:
             from app.recording.reader import scenario_from_dict
 
             sim.reset(scenario_from_dict(raw, "<reset action>"))
+    elif name == "clear_obstacles":
+        sim.plant.clear_obstacles()
     elif name in INFORMATIONAL:
         return
     else:

@@ -28,7 +28,7 @@ from . import format as fmt
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-class RecordingError(Exception):
+class RecordingError(ValueError):
     """A recording cannot be read or written; the message is one line naming file and problem."""
 
 
