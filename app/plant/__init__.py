@@ -72,6 +72,7 @@ class Plant:
         self.friction = friction
         self.torque_limit = torque_limit
         self.noise = noise
+        self.seed = seed
         self.rng = np.random.default_rng(seed)
         self.pushes: list[PushForce] = []
         self.obstacles: dict[int, Obstacle] = {}
@@ -102,6 +103,7 @@ class Plant:
         self.clear_obstacles()
         self.pushes.clear()
         self.tick = 0
+        self.rng = np.random.default_rng(self.seed)  # a reset replays the same noise (recordings)
         self.wrenches.clear()
         self.tau_fric[:] = 0.0
         self.tau_applied[:] = 0.0
