@@ -305,10 +305,10 @@ def test_record_button_records_a_session_that_resimulates(app: App, tmp_path: Pa
     names = [a.name for a in rec.actions]
     assert "push" in names and names.count("drag") == 100 and "cutoff" in names
     result = resimulate(rec)
-    # Not bit-identical: the live plant was reset in place (resetJointState) while the
-    # re-simulation starts from a fresh one; they differ by round-off (~1e-14) only.
+    # Bit-identical: the recording logs the live settings and then the reset that started it,
+    # which the re-simulation replays in that order on a fresh sim.
     assert result.ticks == 400 and result.stopped is None
-    assert all(d.max_abs < 1e-9 for d in result.diffs), result.diffs
+    assert result.identical, result.diffs
 
 
 def test_reaching_mode_and_dragging_the_target_gizmo_restarts_the_reach(app: App) -> None:

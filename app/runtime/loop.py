@@ -446,6 +446,9 @@ class Runner:
         self.recording = str(path)
         for name, data in live_settings(s):
             rec.record_action(s.tick_count, name, data)
+        # ...then the reset that made them the starting state: a re-simulation applies the
+        # settings to a fresh sim and resets it, as here, so it starts bit for bit the same.
+        rec.record_action(s.tick_count, "reset", {"scenario": None})
 
     def _set_twin(self, controller: Controller | None) -> None:
         if len(self.sims) > 1:
@@ -548,7 +551,7 @@ def recorded_action(name: str, d: dict[str, Any], r: Runner) -> tuple[str, dict[
         ob: Obstacle = d["obstacle"]
         return ("drop" if ob.mass > 0 else "obstacle"), asdict(ob)
     if name == "clear_obstacles":
-        return "note", {"text": "obstacles cleared (the recording's action set cannot replay this)"}
+        return "clear_obstacles", {}
     if name == "observer":
         return "observer", {"mode": d["mode"]}
     if name == "cutoff":
