@@ -348,3 +348,35 @@ def test_reaching_mode_and_dragging_the_target_gizmo_restarts_the_reach(app: App
     d0, d1 = np.linalg.norm(x0 - new_target), np.linalg.norm(x1 - new_target)
     assert d1 < 0.5 * d0  # the hand heads for the dragged target
     assert np.allclose(app.runner.snapshot.arms[0].x_ref, new_target)
+
+
+def test_tsdob_serve_prints_its_url_serves_and_records_until_sigterm(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    from app.recording import load as load_recording
+
+    port = free_port()
+    rec_path = tmp_path / "serve.mcap"
+    exe = Path(sys.executable).with_name("tsdob")
+    proc = subprocess.Popen([str(exe), "serve", "--port", str(port), "--record", str(rec_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    try:
+        assert proc.stdout is not None
+        url_line = ""
+        t0 = time.monotonic()
+        while "tsdob serve: open" not in url_line:
+            url_line = proc.stdout.readline().decode()
+            assert url_line or proc.poll() is None, "tsdob serve exited"
+            assert time.monotonic() - t0 < 120, "no URL printed"
+        assert f"http://127.0.0.1:{port}" in url_line
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=30) as r:
+            assert r.status == 200
+        time.sleep(1.0)  # let it record a little
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=60)
+    assert code == 0
+    rec = load_recording(rec_path)  # closed properly: no --salvage needed
+    assert rec.n > 0 and rec.t[0] == pytest.approx(DT)

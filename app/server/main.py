@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -54,6 +55,11 @@ def main(argv: list[str] | None = None) -> int:
     app = serve(runner, host=args.host, port=args.port, verbose=args.verbose)
     shown = "127.0.0.1" if args.host in ("127.0.0.1", "localhost") else args.host
     print(f"tsdob serve: open http://{shown}:{args.port} in a browser (Ctrl-C to stop)", flush=True)
+
+    def _terminate(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # SIGTERM stops as Ctrl-C does: a recording is closed properly
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         while True:
             time.sleep(args.log_status or 1.0)
