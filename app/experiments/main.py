@@ -1,0 +1,68 @@
+"""`tsdob experiment regulation|reaching [--scenario F] [--out DIR] [--duration S] ...`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from app.paths import SCENARIOS
+from app.scenario import ScenarioError, load
+
+DEFAULT_SCENARIO = {"regulation": "regulation.toml", "reaching": "reaching.toml"}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="tsdob experiment",
+                                description="Reproduce the paper's experiments headless.")
+    p.add_argument("which", choices=("regulation", "reaching"))
+    p.add_argument("--scenario", type=Path, help="scenario TOML (default: the canonical one in scenarios/)")
+    p.add_argument("--out", type=Path, help="output directory (default: results/<which>/<scenario name>)")
+    p.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    p.add_argument("--no-studies", action="store_true",
+                   help="regulation: skip the equal-care studies (grids, stability limit, Coriolis form)")
+    p.add_argument("--find-paper-point", action="store_true",
+                   help="regulation: bisect the push factor that puts the lumped std at the paper's 5.77 mm")
+    p.add_argument("--tune", type=int, metavar="N",
+                   help="reaching: run the seeded random search over C, k, tau with N samples instead")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    path = args.scenario or SCENARIOS / DEFAULT_SCENARIO[args.which]
+    try:
+        s = load(path)
+    except ScenarioError as e:
+        print(f"tsdob experiment: {e}", file=sys.stderr)
+        return 2
+    if args.duration is not None:
+        if not args.duration > 0:
+            print("tsdob experiment: --duration must be > 0", file=sys.stderr)
+            return 2
+        s = replace(s, duration=args.duration)
+    out = args.out or Path("results") / args.which / Path(path).stem
+    if args.which == "regulation":
+        from app.experiments import regulation
+
+        r = regulation.run(s, out, with_studies=not args.no_studies, quiet=args.quiet,
+                           paper_point=args.find_paper_point)
+        print(regulation.markdown(r))
+    else:
+        from app.experiments import reaching
+
+        if args.tune:
+            rows = reaching.tune(s, args.tune, quiet=args.quiet)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "tune.json").write_text(json.dumps(rows, indent=2) + "\n")
+            for row in rows[:5]:
+                print({k: round(v, 4) if isinstance(v, float) else v for k, v in row.items()})
+            print(f"wrote {out}/tune.json")
+            return 0
+        r = reaching.run(s, out, quiet=args.quiet)
+        print(reaching.markdown(r))
+    print(f"wrote {out}/results.json, results.md and {len(r['figures'])} figures")
+    return 0

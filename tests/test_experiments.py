@@ -1,0 +1,100 @@
+"""The experiment commands: smoke tests on short runs, and one behavioural check."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from app.cli import main as tsdob
+from app.experiments.metrics import finite_tree, regulation_metrics, simulate
+from app.experiments.regulation import PAPER_STD_MM
+from app.paths import SCENARIOS
+from app.scenario import load
+
+AXES = ("X", "Y", "Z")
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, float) and math.isfinite(x)
+
+
+def test_regulation_command_writes_results_and_figures(tmp_path: Path) -> None:
+    out = tmp_path / "reg"
+    rc = tsdob(["experiment", "regulation", "--scenario", str(SCENARIOS / "regulation.toml"),
+                "--duration", "0.15", "--no-studies", "--quiet", "--out", str(out)])
+    assert rc == 0
+    r = json.loads((out / "results.json").read_text())
+    assert set(r["observers"]) == {"off", "lumped", "nonlinear"}
+    for o in r["observers"].values():
+        assert o["completed"] is True
+        for key in ("std_mm", "max_mm"):
+            assert set(o[key]) == set(AXES) and all(_finite(v) for v in o[key].values())
+        assert len(o["max_joint_dev_deg"]) == 7
+        assert all(_finite(v) for v in o["max_joint_dev_deg"].values())
+    assert set(r["reduction_pct"]) == set(AXES)
+    assert all(_finite(v) for v in r["reduction_pct"].values())
+    assert r["all_finite"] is True
+    assert "| lumped |" in (out / "results.md").read_text()
+    for name in ("fig01_joint1.png", "fig04_joint4.png", "fig08_ee_x.png", "fig09_ee_y.png",
+                 "fig10_ee_z.png", "fig11_std.png", "fig_estimate_vs_truth.png"):
+        assert (out / name).stat().st_size > 5000, name
+        assert name in r["figures"]
+    assert r["paper"]["std_mm"] == PAPER_STD_MM
+
+
+def test_reaching_command_writes_results_and_figures(tmp_path: Path) -> None:
+    out = tmp_path / "reach"
+    rc = tsdob(["experiment", "reaching", "--duration", "0.2", "--quiet", "--out", str(out)])
+    assert rc == 0
+    r = json.loads((out / "results.json").read_text())
+    assert set(r["observers"]) == {"nonlinear", "lumped"}
+    for o in r["observers"].values():
+        for run in ("unperturbed", "perturbed"):
+            for key in ("straightness", "peak_time_fraction", "peak_speed_m_s", "final_error_mm"):
+                assert _finite(o[run][key]), (run, key)
+        d = o["deviation"]
+        for kind in ("equal_time", "path_distance"):
+            assert _finite(d[kind]["max_mm"]) and _finite(d[kind]["rms_mm"])
+            assert d[kind]["rms_mm"] <= d[kind]["max_mm"] + 1e-12
+        assert len(d["max_joint_dev_deg"]) == 7
+    assert finite_tree(r["observers"])
+    for name in ("fig12_path_nonlinear.png", "fig13_joint1_nonlinear.png", "fig14_joint3_lumped.png",
+                 "fig15_joint5_lumped.png", "fig_speed_nonlinear.png"):
+        assert (out / name).stat().st_size > 5000, name
+
+
+def test_bad_scenario_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[push]]\nlink = 9\nforce = [0, 0, 1]\nstart = 0\nduration = 1\n")
+    assert tsdob(["experiment", "regulation", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_observers_hold_the_hand_far_better_than_off_on_canonical_scenario() -> None:
+    """Behaviour: on the canonical scenario both DOBs keep the hand within a quarter of the
+    deviation the PD-only baseline suffers (mean std over axes; max per axis smaller too),
+    while the pushes do move the arm (the elbow yields: joints deviate by degrees)."""
+    s = load(SCENARIOS / "regulation.toml")
+    m = {mode: regulation_metrics(simulate(s.with_observer(mode), quiet=True))
+         for mode in ("off", "lumped", "nonlinear")}
+    for mode in ("lumped", "nonlinear"):
+        assert m[mode]["completed"]
+        assert m[mode]["mean_std_mm"] < 0.25 * m["off"]["mean_std_mm"], (mode, m[mode]["std_mm"])
+        for a in AXES:
+            assert m[mode]["max_mm"][a] < m["off"]["max_mm"][a], (mode, a)
+        assert max(m[mode]["max_joint_dev_deg"].values()) > 3.0
+    assert max(m["off"]["max_mm"].values()) > 20.0  # the pushes are big enough to matter
+
+
+def test_regulation_studies_block_on_a_short_run(tmp_path: Path) -> None:
+    """The equal-care studies run end to end (tiny duration) and are reported."""
+    out = tmp_path / "st"
+    rc = tsdob(["experiment", "regulation", "--duration", "0.05", "--quiet", "--out", str(out)])
+    assert rc == 0
+    st = json.loads((out / "results.json").read_text())["studies"]
+    assert len(st["lumped_mass_grid"]["rows"]) == len(st["nonlinear_cutoff_grid"]["rows"]) == 9
+    assert set(st["coriolis"]) == {"full", "paper", "paper_cutoff_grid"}
+    for key in ("lumped_paper_cutoff", "nonlinear_cutoff_limit"):
+        assert st[key]["rows"] and "max_stable_cutoff_hz" in st[key]
+    assert st["lambda_q0_diag_kg"]["X"] > st["lambda_q0_diag_kg"]["Y"] > 0.0
+    assert "Equal-care studies" in (out / "results.md").read_text()
