@@ -103,10 +103,12 @@ class Reaching:
     """Human-like reaching law of Section VII, eq. (21)-(25)."""
 
     target: Vec3 = (0.40, -0.34, 0.79)  # m, world (0.2 m left and 0.1 m up of q0's hand... see README)
-    C: Vec7 = (6.0, 6.0, 4.0, 4.0, 1.0, 0.5, 0.5)  # peak joint damping C_i, N m s/rad
-    f: Vec7 = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)  # muscle stiffness coefficients f_i
-    k: float = 150.0  # virtual spring, N/m
-    tau: Vec7 = (0.05, 0.05, 0.05, 0.05, 0.05, 0.05, 0.05)  # muscle low-pass time constants, s
+    # Chosen by the seeded random search `tsdob experiment reaching --tune 80` (best of 80,
+    # docs/REPRODUCTION.md): heavy arm damping, light wrist damping and stiffness.
+    C: Vec7 = (30.0, 30.0, 30.0, 30.0, 1.7, 1.7, 1.7)  # peak joint damping C_i, N m s/rad
+    f: Vec7 = (1.0, 1.0, 1.0, 1.0, 0.63, 0.63, 0.63)  # muscle stiffness coefficients f_i
+    k: float = 790.0  # virtual spring, N/m
+    tau: Vec7 = (0.0033, 0.0033, 0.0033, 0.0033, 0.0033, 0.0033, 0.0033)  # muscle low-pass, s
 
 
 @dataclass(frozen=True, kw_only=True)
