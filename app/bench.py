@@ -151,7 +151,10 @@ def _figures(full: list[Timing], floor: list[Timing]) -> dict[str, float]:
     cpu_fl = statistics.median(c for _, c in floor) * 1e6
     return {"us_per_tick": us, "ticks_per_s": 1e6 / us, "real_time_factor": DT * 1e6 / us,
             "floor_us_per_tick": fl, "ratio": us / fl,
-            "cpu_us_per_tick": cpu, "cpu_floor_us_per_tick": cpu_fl, "repeats": len(full)}
+            "cpu_us_per_tick": cpu, "cpu_floor_us_per_tick": cpu_fl,
+            # the fastest repeat of each: the least disturbed one on a busy machine
+            "best_us_per_tick": min(w for w, _ in full) * 1e6,
+            "best_floor_us_per_tick": min(w for w, _ in floor) * 1e6, "repeats": len(full)}
 
 
 def format_line(name: str, f: dict[str, float]) -> str:
