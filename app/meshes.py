@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+import trimesh.exchange.obj
 
 from app.paths import ARM_URDF
 
@@ -71,7 +72,9 @@ def link_mesh(length: float, axis: np.ndarray, radius: float) -> trimesh.Trimesh
         body = trimesh.creation.capsule(height=length, radius=radius, count=[SECTIONS, SECTIONS])
         body.apply_translation([0.0, 0.0, length / 2.0])
         parts.append(body)
-    return trimesh.util.concatenate(parts)
+    mesh = trimesh.util.concatenate(parts)
+    assert isinstance(mesh, trimesh.Trimesh)
+    return mesh
 
 
 def torso_mesh() -> trimesh.Trimesh:
