@@ -110,12 +110,14 @@ class App:
     def _build_scene(self) -> None:
         sc = self.server.scene
         sc.set_up_direction("+z")
+        # No shadows: browsers without a GPU (software WebGL) render the scene at a usable rate.
+        sc.configure_default_lights(enabled=True, cast_shadow=False)
         self.server.initial_camera.position = CAMERA_POSITION
         self.server.initial_camera.look_at = CAMERA_LOOK_AT
         sc.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, position=(0.0, 0.0, 0.0))
         torso = _mesh("torso")
         sc.add_mesh_simple("/arm7/torso", torso.vertices, torso.faces, color=ARM_COLOR,
-                           position=(0.0, 0.0, 1.0))
+                           position=(0.0, 0.0, 1.0), cast_shadow=False, receive_shadow=False)
         self.links: list[Any] = []
         self.twin_links: list[Any] = []
         snap = self.runner.snapshot
@@ -123,12 +125,14 @@ class App:
         for i, name in enumerate(LINKS):
             m = _mesh(name)
             h = sc.add_mesh_simple(f"/arm7/{name}", m.vertices, m.faces, color=ARM_COLOR,
-                                   position=arm.link_pos[i], wxyz=arm.link_wxyz[i])
+                                   position=arm.link_pos[i], wxyz=arm.link_wxyz[i],
+                                   cast_shadow=False, receive_shadow=False)
             self._attach_link_callbacks(h, i + 1)
             self.links.append(h)
             t = sc.add_mesh_simple(f"/twin/{name}", m.vertices, m.faces, color=TWIN_COLOR,
                                    opacity=TWIN_OPACITY, position=arm.link_pos[i],
-                                   wxyz=arm.link_wxyz[i], visible=False)
+                                   wxyz=arm.link_wxyz[i], visible=False, cast_shadow=False,
+                                   receive_shadow=False)
             self.twin_links.append(t)
         self.ee = sc.add_icosphere("/markers/ee", radius=0.018, color=(240, 60, 60), position=arm.x)
         self.ref = sc.add_icosphere("/markers/ref", radius=0.012, color=(60, 200, 90), opacity=0.7,
