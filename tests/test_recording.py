@@ -340,7 +340,14 @@ def test_player_timeline(session: tuple[Path, list[dict[str, np.ndarray]]]) -> N
         assert np.allclose(player.scene.ee.position, rec.x[100])
         player.advance(10.0)  # past the end: stops at the last tick
         assert player._k == rec.n - 1 and not player.playing
-        assert len(player.plot_f.data) == 7 and player.plot_f.data[0][-1] == rec.t[-1]
+        last = (rec.n - 1) // 10 * 10  # the plots sample every 10 ticks
+        assert len(player.plot_q.data) == 8 and player.plot_q.data[0][-1] == rec.t[last]
+        assert player.plot_q.data[4][-1] == np.rad2deg(rec.q[last, 3])
+        assert player.plot_dev.data[2][-1] == (rec.x[last, 1] - rec.x_ref[last, 1]) * 1e3
+        player.axis.value = "Z"
+        eta = player.scene.model.update(rec.q[last], np.zeros(7), rates=False).eta
+        assert player.plot_f.data[1][-1] == pytest.approx(rec.f_hat[last, 2] - eta[2], abs=1e-12)
+        assert player.plot_f.data[2][-1] == rec.f_ext[last, 2]
     finally:
         server.stop()
 
@@ -382,12 +389,14 @@ def test_replay_and_html_export_in_chromium(tmp_path: Path) -> None:
             browser = launch_chromium(p)
             page = browser.new_page()
             page.goto(server.url)
-            wait_until(page, "the replay GUI", lambda: "golden.mcap" in page_text(page) and
-                       STATUS_T.search(page_text(page)))
-            t0 = float(STATUS_T.search(page_text(page)).group(1))  # type: ignore[union-attr]
+            def shown_t() -> float | None:
+                m = STATUS_T.search(page_text(page))
+                return float(m.group(1)) if m else None
+
+            t0 = wait_until(page, "the replay GUI",  # the first tick, t = 0.001 s
+                            lambda: "golden.mcap" in page_text(page) and shown_t())
             page.get_by_role("button", name="Play / pause").click(force=True)  # past the WebGL notice
-            wait_until(page, "the playhead to move", lambda: float(
-                STATUS_T.search(page_text(page)).group(1)) > t0 + 0.05)  # type: ignore[union-attr]
+            wait_until(page, "the playhead to move", lambda: (shown_t() or 0.0) > t0 + 0.05)
             errors: list[str] = []
             page2 = browser.new_page()
             page2.on("pageerror", lambda e: errors.append(str(e)))

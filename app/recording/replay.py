@@ -2,8 +2,9 @@
 ``.viser`` file (`tsdob export --viser`). Both draw the same `ReplayScene`.
 
 The scene: the arm's meshes placed by `ArmModel.link_poses` at the recorded q, the hand's
-trace, the reference, the estimated (blue) and true (red) external force at the hand
-(`FORCE_SCALE` m per N) and the obstacles at their recorded poses.
+trace, the reference, the estimated (blue, f_hat - eta) and true (red) external force at the hand
+(`FORCE_SCALE` m per N) and the obstacles at their recorded poses. The plots are the app's:
+end-effector deviation, joint angles, and the observer's estimate against the truth.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ ARM_COLOR = (170, 175, 185)
 FORCE_SCALE = 0.02  # m of arrow per N
 TRACE_S = 3.0  # s of hand trace shown behind the current time
 PLOT_WINDOW_S = 4.0  # s of history in the plots
-PLOT_POINTS = 400  # points per plotted series (decimated)
+PLOT_EVERY = 10  # ticks between plotted points (100 Hz, as the app samples its history)
 PUBLISH_HZ = 30.0  # scene updates per second while playing
 CAMERA_POSITION = (1.4, -1.4, 1.6)  # m: the arm from its front right
 CAMERA_LOOK_AT = (0.25, 0.0, 0.9)
@@ -88,7 +89,8 @@ class ReplayScene:
         pts = rec.x[k0:k + 1:10]
         if len(pts) >= 2:
             self.trace.points = np.stack([pts[:-1], pts[1:]], axis=1).astype(np.float32)
-        arrows = np.stack([np.stack([x, x + FORCE_SCALE * rec.f_hat[k]]),
+        eta = self.model.update(rec.q[k], np.zeros(7), rates=False).eta  # not recorded: from q
+        arrows = np.stack([np.stack([x, x + FORCE_SCALE * (rec.f_hat[k] - eta)]),
                            np.stack([x, x + FORCE_SCALE * rec.f_ext[k]])])
         self.forces.points = arrows.astype(np.float32)
         self._show_obstacles(k)
@@ -193,10 +195,34 @@ class Player:
         self.playing = False
         self._k = 0
         self._lock = threading.Lock()
-        self.plot_x = g.add_uplot(self._plot_data(0, "x"), self._series("x (m)"), title="hand x, x_ref",
-                                  aspect=2.0)
-        self.plot_f = g.add_uplot(self._plot_data(0, "f"), self._series("f (N)"), title="f_hat, f_ext",
-                                  aspect=2.0)
+        self.axis = g.add_dropdown("Force axis", ("X", "Y", "Z"), initial_value="Y")
+        # The app's plots: deviation, joint angles, f_hat - eta against the truth. eta (not
+        # recorded) is the model's task gravity at the recorded q, on the plot grid.
+        self._grid = np.arange(0, rec.n, PLOT_EVERY)
+        model = self.scene.model
+        self._eta = np.array([model.update(rec.q[k], np.zeros(7), rates=False).eta for k in self._grid])
+        ax = viser.uplot.Axis
+        axes = (ax(label="t (s)"), ax())
+        no_time = {"x": viser.uplot.Scale(time=False, auto=True)}
+        xyz = ("#e6194b", "#3cb44b", "#4363d8")
+        jc = ("#e6194b", "#3cb44b", "#ffe119", "#4363d8", "#f58231", "#911eb4", "#42d4f4")
+        S = viser.uplot.Series
+        self.plot_dev = g.add_uplot(
+            self._data(0, "dev"), (S(label="t"), *[S(label=f"{a} (mm)", stroke=c, width=1.5)
+                                                   for a, c in zip("XYZ", xyz, strict=True)]),
+            title="End-effector deviation (mm)", scales=no_time, axes=axes, aspect=1.6)
+        self.plot_q = g.add_uplot(
+            self._data(0, "q"), (S(label="t"), *[S(label=f"q{i + 1} (deg)", stroke=jc[i], width=1.2)
+                                                 for i in range(7)]),
+            title="Joint angles (deg)", scales=no_time, axes=axes, aspect=1.6)
+        self.plot_f = g.add_uplot(
+            self._data(0, "f"), (S(label="t"), S(label="f_hat - eta (N)", stroke="#4363d8", width=1.5),
+                                 S(label="truth (N)", stroke="#222222", width=1.0, dash=(5.0, 3.0))),
+            title="Observer estimate vs truth (N)", scales=no_time, axes=axes, aspect=1.6)
+
+        @self.axis.on_update
+        def _(_: Any) -> None:
+            self._draw()
 
         @self.play.on_click
         def _(_: Any) -> None:
@@ -214,34 +240,29 @@ class Player:
     def _tick_of(self, t: float) -> int:
         return int(np.clip(np.searchsorted(self.rec.t, t), 0, self.rec.n - 1))
 
-    @staticmethod
-    def _series(label: str) -> tuple[viser.uplot.Series, ...]:
-        names = ("axis 0 (x)", "axis 1 (y)", "axis 2 (z)")
-        colors = ("#d33", "#3a3", "#33d")
-        out = [viser.uplot.Series(label="t (s)")]
-        for n, c in zip(names, colors, strict=True):
-            out.append(viser.uplot.Series(label=f"{label} {n}", stroke=c, width=2))
-            out.append(viser.uplot.Series(label=f"{label} {n} (ref/true)", stroke=c, width=1,
-                                          dash=(4.0, 4.0)))
-        return tuple(out)
-
-    def _plot_data(self, k: int, which: str) -> tuple[np.ndarray, ...]:
+    def _data(self, k: int, which: str) -> tuple[np.ndarray, ...]:
+        """Plot columns on the PLOT_EVERY grid over the PLOT_WINDOW_S up to tick k."""
         rec = self.rec
-        k0 = max(0, k - int(PLOT_WINDOW_S * 1000))
-        step = max(1, (k + 1 - k0) // PLOT_POINTS)
-        sl = slice(k0, k + 1, step)
-        a, b = (rec.x, rec.x_ref) if which == "x" else (rec.f_hat, rec.f_ext)
-        cols = [rec.t[sl]]
-        for i in range(3):
-            cols += [a[sl, i], b[sl, i]]
-        return tuple(np.ascontiguousarray(c) for c in cols)
+        hi = k // PLOT_EVERY + 1
+        lo = max(0, hi - int(PLOT_WINDOW_S * 1000) // PLOT_EVERY)
+        idx = self._grid[lo:hi]
+        t = rec.t[idx]
+        if which == "dev":
+            cols = list(((rec.x[idx] - rec.x_ref[idx]) * 1e3).T)
+        elif which == "q":
+            cols = list(np.rad2deg(rec.q[idx]).T)
+        else:
+            a = "XYZ".index(str(self.axis.value))
+            cols = [rec.f_hat[idx, a] - self._eta[lo:hi, a], rec.f_ext[idx, a]]
+        return tuple(np.ascontiguousarray(c) for c in (t, *cols))
 
     def _draw(self) -> None:
         k = self._k
         with self.server.atomic():
             self.scene.show(k)
-            self.plot_x.data = self._plot_data(k, "x")
-            self.plot_f.data = self._plot_data(k, "f")
+            self.plot_dev.data = self._data(k, "dev")
+            self.plot_q.data = self._data(k, "q")
+            self.plot_f.data = self._data(k, "f")
             self.status.content = (f"t = {self.rec.t[k]:.3f} s, observer "
                                    f"{('off', 'lumped', 'nonlinear')[int(self.rec.mode[k])]}, "
                                    f"cut-off {self.rec.cutoff_hz[k]:g} Hz")
