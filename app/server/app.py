@@ -25,7 +25,7 @@ from app.runtime.loop import RealTimeThread, Runner, Snapshot
 from app.scenario import OBSERVER_MODES, Controller, Obstacle, ScenarioError, load
 
 PUBLISH_HZ = 30.0  # scene, status and plots go out at 30 Hz
-PLOT_POINTS = 400  # points per plotted series (the 8 s history is decimated to this)
+PLOT_POINTS = 250  # points per plotted series: the 8 s history decimated to ~30 Hz
 FORCE_SCALE = 0.01  # m of arrow per N
 DROP_HEIGHT = 0.5  # m above the hand where dropped obstacles appear
 TWIN_OPACITY = 0.35
