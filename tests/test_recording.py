@@ -142,6 +142,12 @@ def test_resim_is_bit_identical_and_sensitive(session: tuple[Path, list[dict[str
     assert tsdob(["resim", str(path)]) == 0
     out = capsys.readouterr().out
     assert "IDENTICAL" in out and "same software versions" in out
+    from app.recording.resim import report
+
+    older = replace(rec, versions={**rec.versions, "pybullet": "3.2.5"})
+    r3 = resimulate(older)
+    assert r3.version_changes == {"pybullet": ("3.2.5", rec.versions["pybullet"])}
+    assert "versions differ from the recording (pybullet 3.2.5 -> " in report(r3, older)
 
 
 def test_recording_started_after_a_reset_resimulates_exactly(tmp_path: Path) -> None:
@@ -218,8 +224,9 @@ BAD_CASES = {
     "text": ("not an MCAP file", lambda good: b"t_s,q1_rad\n0.001,0.0\n"),
     "truncated": ("truncated", lambda good: good[: len(good) * 2 // 3]),
     "truncated-header": ("truncated", lambda good: good[:5]),
-    "corrupted": ("corrupted",
-                  lambda good: good[:2000] + bytes(b ^ 0x5A for b in good[2000:2016]) + good[2016:]),
+    "corrupted": ("corrupted",  # 16 bytes flipped in the middle of the (one) chunk
+                  lambda good: good[:len(good) // 2] + bytes(b ^ 0x5A for b in good[len(good) // 2:][:16])
+                  + good[len(good) // 2 + 16:]),
 }
 
 

@@ -4,25 +4,25 @@ One function, `apply`, turns a recorded action back into a `Simulation` call; th
 `tsdob resim` both go through it, so what was recorded is what is re-simulated. Each
 action's ``data`` is a JSON object (fields below, SI units, world frame):
 
-========== =====================================================================
-name       data
-========== =====================================================================
-push       link (1..7), force [3] N, duration s, point [3] m link frame or null, tag
-drag       same as push; one per tick while dragging (duration = one tick)
-obstacle   the `app.scenario.Obstacle` fields (shape, size, position, mass, velocity, start)
-drop       same as obstacle (a dynamic one, mass > 0)
-observer   mode: off | lumped | nonlinear
-cutoff     cutoff_hz
-lumped     mass [3] kg, damping [3] kg/s
-gains      K [3] N/m, B [3] N s/m
-null       damping N m s/rad, stiffness N m/rad or null
-friction   viscous N m s/rad, coulomb N m
-noise      q_std rad, v_std rad/s
-controller the `app.scenario.Controller` fields
-task       task: regulation | reaching, target [3] m or null
-reset      scenario (to_dict form) or null: back to q0 (a new scenario rebuilds)
-clear_obstacles  {}: every obstacle removed
-========== =====================================================================
+=============== ================================================================
+name            data
+=============== ================================================================
+push            link (1..7), force [3] N, duration s, point [3] m link frame or null, tag
+drag            same as push; one per tick while dragging (duration = one tick)
+obstacle        the `app.scenario.Obstacle` fields (shape, size, position, mass, velocity, start)
+drop            same as obstacle (a dynamic one, mass > 0)
+observer        mode: off | lumped | nonlinear
+cutoff          cutoff_hz
+lumped          mass [3] kg, damping [3] kg/s
+gains           K [3] N/m, B [3] N s/m
+null            damping N m s/rad, stiffness N m/rad or null
+friction        viscous N m s/rad, coulomb N m
+noise           q_std rad, v_std rad/s
+controller      the `app.scenario.Controller` fields
+task            task: regulation | reaching, target [3] m or null
+reset           scenario (to_dict form) or null: back to q0 (a new scenario rebuilds)
+clear_obstacles {}: every obstacle removed
+=============== ================================================================
 
 Informational actions (pause, resume, speed, note, record) do not touch the physics.
 """
