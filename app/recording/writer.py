@@ -172,8 +172,8 @@ class Recorder:
             raise ValueError(f"unknown action {name!r}")
         self._json("actions", self.ticks, {"seq": self.ticks, "tick": int(tick), "name": name,
                                            "data": fmt.to_jsonable(data)})
-        if time.monotonic() - self._last_flush >= fmt.FLUSH_WALL_S:
-            self.flush()
+        if name == "pause" or time.monotonic() - self._last_flush >= fmt.FLUSH_WALL_S:
+            self.flush()  # a pause may last: nothing recorded waits in memory through it
 
     def act(self, sim: Simulation, name: str, data: dict[str, Any]) -> None:
         """Apply an action to `sim` and record it (the one call the app needs per command)."""
