@@ -48,7 +48,7 @@ class Controller:
     observer: ObserverMode = "nonlinear"
     null_damping: float = 0.5  # N m s/rad, tau0 = g - D v: lets the elbow yield, then settle
     null_stiffness: float = 0.0  # N m/rad toward q0 in the null space (0 = free elbow)
-    coriolis: Coriolis = "full"  # nonlinear model's Coriolis force: exact, or eq. 7 as printed
+    coriolis: Coriolis = "paper"  # nonlinear model's Coriolis force: eq. 7 as printed (default), or "full"
 
 
 @dataclass(frozen=True, kw_only=True)

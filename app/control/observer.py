@@ -32,10 +32,15 @@ filter, exactly, never by differencing samples. Both filters share the denominat
 (tau s + 1)^3: one 3-state system per axis with two inputs, discretised once with
 scipy.signal.cont2discrete (zero-order hold: the force really is held over the period).
 
-**Null-space velocity.** mu defaults to the exact task-space Coriolis force
-J_M+^T C v - Lambda J_dot v with the *measured* v, null-space motion included; the
-paper's Gamma x_dot (eq. 7) equals it only when v = J_M+ x_dot. `coriolis = "paper"`
-selects Gamma x_dot as printed, for comparison.
+**Null-space velocity.** The paper's Gamma x_dot (eq. 7) equals the exact task-space
+Coriolis force mu = J_M+^T C v - Lambda J_dot v only when v = J_M+ x_dot, i.e. with no
+null-space velocity. The default, `coriolis = "paper"`, uses Gamma x_dot as printed: it
+vanishes when the hand is still, so the Coriolis force that a swinging elbow exerts on
+the hand is left in the disturbance and rejected. `coriolis = "full"` uses the exact mu
+with the measured v; that is the better *plant* model but the worse *nominal*: a DOB
+makes the closed loop obey its nominal model, so whatever force the nominal contains is
+not rejected, and the elbow's Coriolis push on the hand goes through (measured in
+docs/REPRODUCTION.md).
 
 **Bumpless.** `reset(y, p)` puts the filter at the steady state whose output is y while
 its momentum input is p. The observer starts there (y = the disturbance of the arm at
