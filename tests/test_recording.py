@@ -211,6 +211,25 @@ def test_crash_safety_sigkill(tmp_path: Path) -> None:
     assert resimulate(rec).identical  # what survived is the true trajectory
 
 
+def test_open_recording_is_readable_up_to_the_last_flush(tmp_path: Path) -> None:
+    """While a recording is open, every 1000 ticks and anything before a pause are on disk."""
+    s = _scenario()
+    sim = Simulation(s)
+    path = tmp_path / "open.mcap"
+    rec = Recorder.open(path, s)
+    try:
+        for _ in range(1300):
+            rec.record_tick(sim.tick(), sim)
+        assert 1000 <= load(path, salvage=True).n <= 1300  # more if a wall-clock second passed
+        rec.record_action(sim.tick_count, "pause", {})
+        during_pause = load(path, salvage=True)
+        assert during_pause.n == 1300 and during_pause.actions[-1].name == "pause"
+    finally:
+        rec.close()
+        sim.close()
+    assert load(path).complete
+
+
 def _write_foreign_version(path: Path, version: str) -> None:
     with open(path, "xb") as f:
         w = Writer(f)
