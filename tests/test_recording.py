@@ -109,7 +109,7 @@ def test_round_trip(session: tuple[Path, list[dict[str, np.ndarray]]]) -> None:
     assert np.abs(rec.f_ext[60:140, 1]).max() > 1.0  # the scenario's push shows in the ground truth
     assert to_dict(rec.scenario) == to_dict(_scenario())
     assert rec.seed == 5 and rec.meta == {"test": "round trip"}
-    assert set(rec.versions) >= {"tsdob", "pybullet", "pin", "numpy", "python"}
+    assert set(rec.versions) >= {"tsdob", "tsdob_git", "pybullet", "pin", "numpy", "python"}
     assert rec.schema_version == fmt.SCHEMA_VERSION
     names = [a.name for a in rec.actions]
     assert names[:4] == ["observer", "cutoff", "gains", "push"] and names.count("drag") == 10
@@ -131,7 +131,8 @@ def test_resim_is_bit_identical_and_sensitive(session: tuple[Path, list[dict[str
     path, _ = session
     rec = load(path)
     r = resimulate(rec)
-    assert r.ticks == N_TICKS and r.stopped is None and not r.version_changes
+    assert r.ticks == N_TICKS and r.stopped is None
+    assert set(r.version_changes) <= {"tsdob_git"}  # another session may commit meanwhile
     assert {d.name: d.max_abs for d in r.diffs} == {name: 0.0 for name, *_ in fmt.TICK_SIGNALS}
     assert r.identical
     # the comparison can fail: drop the push action and the trajectory must differ
@@ -141,12 +142,12 @@ def test_resim_is_bit_identical_and_sensitive(session: tuple[Path, list[dict[str
     assert not r2.identical and d["q"].max_abs > 1e-6 and d["q"].at_tick >= 150
     assert tsdob(["resim", str(path)]) == 0
     out = capsys.readouterr().out
-    assert "IDENTICAL" in out and "same software versions" in out
+    assert "IDENTICAL" in out
     from app.recording.resim import report
 
     older = replace(rec, versions={**rec.versions, "pybullet": "3.2.5"})
     r3 = resimulate(older)
-    assert r3.version_changes == {"pybullet": ("3.2.5", rec.versions["pybullet"])}
+    assert r3.version_changes["pybullet"] == ("3.2.5", rec.versions["pybullet"])
     assert "versions differ from the recording (pybullet 3.2.5 -> " in report(r3, older)
 
 

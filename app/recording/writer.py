@@ -9,8 +9,10 @@ without its summary/footer. An existing file is never overwritten (opened with `
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import json
 import platform
+import subprocess
 import time
 from importlib import metadata as _md
 from pathlib import Path
@@ -19,6 +21,7 @@ from typing import IO, Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from app.paths import ROOT
 from app.runtime.sim import Simulation, TickOutput
 from app.scenario import Scenario, to_dict
 
@@ -39,7 +42,22 @@ def software_versions() -> dict[str, str]:
         except _md.PackageNotFoundError:
             out[name] = "unknown"
     out["python"] = platform.python_version()
+    out["tsdob_git"] = _git_revision()
     return out
+
+
+@functools.cache
+def _git_revision() -> str:
+    """The source tree's commit (+dirty), or "unknown": the version number alone does not
+    change with every commit, and re-simulation differences usually come from one."""
+    try:
+        head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short=12", "HEAD"],
+                              capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
 
 
 def params_of(sim: Simulation) -> tuple[Any, ...]:
