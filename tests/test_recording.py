@@ -231,6 +231,19 @@ def test_open_recording_is_readable_up_to_the_last_flush(tmp_path: Path) -> None
     assert load(path).complete
 
 
+def test_newer_minor_version_still_reads(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A minor bump only adds things: this reader reads 1.9 and refuses 2.0 (below)."""
+    monkeypatch.setattr(fmt, "SCHEMA_VERSION", f"{fmt.SCHEMA_MAJOR}.9")
+    s = _scenario()
+    sim = Simulation(s)
+    with Recorder.open(tmp_path / "minor.mcap", s) as rec:
+        for _ in range(10):
+            rec.record_tick(sim.tick(), sim)
+    sim.close()
+    got = load(tmp_path / "minor.mcap")
+    assert got.schema_version == f"{fmt.SCHEMA_MAJOR}.9" and got.n == 10
+
+
 def _write_foreign_version(path: Path, version: str) -> None:
     with open(path, "xb") as f:
         w = Writer(f)
