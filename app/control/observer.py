@@ -140,6 +140,7 @@ class TaskDOB:
         self._u = np.zeros(AXES)
         self._uo = np.zeros((3, AXES))
         self._m3 = np.zeros(AXES)
+        self._g3 = np.zeros(AXES)
 
     # ---------------------------------------------------------------- nominal model
     def momentum(self, t: TaskTerms, out_p: np.ndarray, out_h: np.ndarray) -> None:
@@ -149,7 +150,7 @@ class TaskDOB:
             np.multiply(self.lumped.damping, t.xd, out=out_h)
         else:
             np.dot(t.Lambda, t.xd, out=out_p)
-            mu = t.mu_full if self.coriolis == "full" else t.Gamma @ t.xd
+            mu = t.mu_full if self.coriolis == "full" else np.dot(t.Gamma, t.xd, out=self._g3)
             np.subtract(mu, np.dot(t.Lambda_dot, t.xd, out=self._m3), out=out_h)
 
     def nominal_force(self, t: TaskTerms, xdd: np.ndarray) -> np.ndarray:

@@ -141,14 +141,15 @@ class ArmModel:
 
     # ---------------------------------------------------------------- dynamics
     def update(self, q: np.ndarray, v: np.ndarray, *, rates: bool = True,
-               gamma: bool = True) -> TaskTerms:
+               gamma: bool = True, mu: bool = True) -> TaskTerms:
         """Compute the terms at (q, v), shapes (7,), (7,); returns the shared TaskTerms.
 
         Always: x, xd, J, M, Minv, g, Lambda, J_M+, eta. With `rates` also C, J_dot,
         mu_full, Gamma and Lambda_dot (the nonlinear nominal model needs them; the
         lumped observer and the no-observer baseline do not, so they skip the cost).
-        `gamma=False` skips Gamma (left as it was): only the paper's Coriolis form
-        Gamma x_dot uses it, so the 1 kHz loop asks for it only then.
+        `gamma=False` skips Gamma and `mu=False` skips mu_full (each left as it was): the
+        nominal model uses one of the two Coriolis forms (Gamma x_dot as printed, or the
+        exact mu_full), so the 1 kHz loop asks only for the one it uses.
         """
         m, d, t = self.model, self.data, self.terms
         dot = np.dot
@@ -182,9 +183,10 @@ class ArmModel:
             Jdot[:] = pin.getFrameJacobianTimeVariation(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
             C, L = t.C, t.Lambda
             C[:] = pin.computeCoriolisMatrix(m, d, q, v)
-            # mu_full = J_M+^T C v - Lambda J_dot v
-            np.subtract(dot(JMT, dot(C, v, out=self._Cv), out=self._f3),
-                        dot(L, dot(Jdot, v, out=self._Jdv), out=t.mu_full), out=t.mu_full)
+            if mu:
+                # mu_full = J_M+^T C v - Lambda J_dot v
+                np.subtract(dot(JMT, dot(C, v, out=self._Cv), out=self._f3),
+                            dot(L, dot(Jdot, v, out=self._Jdv), out=t.mu_full), out=t.mu_full)
             if gamma:
                 # Gamma = J_M+^T (C - M J_M+ J_dot) J_M+
                 MJJd = dot(dot(t.M, JM, out=self._MJ), Jdot, out=self._MJJd)

@@ -181,7 +181,8 @@ class Simulation:
         plant, o = self.plant, self.out
         q, v = plant.measure()
         rates = self.mode == "nonlinear"
-        t = self.model.update(q, v, rates=rates, gamma=rates and self.dob.coriolis == "paper")
+        paper = self.dob.coriolis == "paper"  # the nominal's Coriolis form: compute only it
+        t = self.model.update(q, v, rates=rates, gamma=paper, mu=not paper)
         o.x[:] = t.x
         f_hat = t.eta if self.mode == "off" else self.dob.estimate()
         if self.task == "reaching":
