@@ -35,15 +35,16 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
+import pinocchio as pin  # pyright: ignore[reportMissingImports]  # compiled, cmeel prefix, no stubs
 import pybullet as pb
 
 from app.plant import DT
 from app.runtime.sim import Simulation
-from app.scenario import OBSERVER_MODES, ObserverMode, Obstacle, Push, Scenario
+from app.scenario import OBSERVER_MODES, Coriolis, ObserverMode, Obstacle, Push, Scenario
 
 WARMUP_TICKS = 200  # untimed ticks before each timed loop (caches, first allocations)
 PUSH_PERIOD_S = 0.25  # a new push every 0.25 s ...
@@ -53,7 +54,7 @@ PUSH_DURATION_S = 0.15  # ... lasting 0.15 s, so pushes are active 60 % of the t
 CONTACT_BOX = Obstacle(shape="box", size=(0.06, 0.06, 0.04), position=(0.35, -0.14, 0.644))
 
 
-def bench_scenario(seconds: float, mode: ObserverMode) -> Scenario:
+def bench_scenario(seconds: float, mode: ObserverMode, coriolis: Coriolis | None = None) -> Scenario:
     """The default (Section V) regulation scenario with alternating pushes on the hand and
     the elbow covering the whole timed run (warm-up included)."""
     total = seconds + WARMUP_TICKS * DT
@@ -69,11 +70,17 @@ def bench_scenario(seconds: float, mode: ObserverMode) -> Scenario:
                      duration=PUSH_DURATION_S)
         pushes.append(p)
         k += 1
-    return Scenario(duration=total, push=tuple(pushes)).with_observer(mode)
+    return _with_coriolis(Scenario(duration=total, push=tuple(pushes)).with_observer(mode), coriolis)
 
 
-def contact_scenario(seconds: float) -> Scenario:
-    return Scenario(duration=seconds + WARMUP_TICKS * DT, obstacle=(CONTACT_BOX,))
+def contact_scenario(seconds: float, coriolis: Coriolis | None = None) -> Scenario:
+    return _with_coriolis(Scenario(duration=seconds + WARMUP_TICKS * DT, obstacle=(CONTACT_BOX,)),
+                          coriolis)
+
+
+def _with_coriolis(s: Scenario, coriolis: Coriolis | None) -> Scenario:
+    """The scenario with the nonlinear nominal's Coriolis form set (None: the default)."""
+    return s if coriolis is None else replace(s, controller=replace(s.controller, coriolis=coriolis))
 
 
 # ---------------------------------------------------------------------- the loops
@@ -174,10 +181,11 @@ def _pin(cpu: int | None) -> set[int] | None:
     return before
 
 
-def run_bench(seconds: float, repeats: int, *, contact: bool = True) -> dict[str, dict[str, float]]:
+def run_bench(seconds: float, repeats: int, *, contact: bool = True,
+              coriolis: Coriolis | None = None) -> dict[str, dict[str, float]]:
     ticks = max(1, round(seconds / DT))
-    sims = {m: Simulation(bench_scenario(seconds, m)) for m in OBSERVER_MODES}
-    contact_sim = Simulation(contact_scenario(seconds)) if contact else None
+    sims = {m: Simulation(bench_scenario(seconds, m, coriolis)) for m in OBSERVER_MODES}
+    contact_sim = Simulation(contact_scenario(seconds, coriolis)) if contact else None
     full: dict[str, list[Timing]] = {m: [] for m in OBSERVER_MODES}
     floor: dict[str, list[Timing]] = {m: [] for m in OBSERVER_MODES}
     contact_s: list[Timing] = []
@@ -208,13 +216,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=None,
                     help="pin the process to this CPU (default: let the OS pick; the loop is "
                          "single-threaded either way)")
+    ap.add_argument("--coriolis", choices=("paper", "full"), default=None,
+                    help="the nonlinear nominal's Coriolis form (default: the scenario default)")
     args = ap.parse_args(argv)
     if not (args.seconds > 0.0 and math.isfinite(args.seconds)) or args.repeats < 1:
         ap.error("--seconds must be > 0 and --repeats >= 1")
     before = _pin(args.cpu)
     gc.collect()
     try:
-        res = run_bench(args.seconds, args.repeats, contact=not args.no_contact)
+        res = run_bench(args.seconds, args.repeats, contact=not args.no_contact, coriolis=args.coriolis)
     finally:
         if before is not None:
             os.sched_setaffinity(0, before)
@@ -223,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, f in res.items():
         print(format_line(name, f))
     if args.json is not None:
-        doc = {"dt_s": DT, "seconds": args.seconds, "repeats": args.repeats,
+        coriolis = args.coriolis or Scenario().controller.coriolis
+        doc = {"dt_s": DT, "seconds": args.seconds, "repeats": args.repeats, "coriolis": coriolis,
                "python": sys.version.split()[0], "modes": res}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
