@@ -209,9 +209,12 @@ def test_twin_arm_is_shown_and_plotted(app: App) -> None:
     run(app, 0.5)
     assert len(app.runner.sims) == 2 and all(h.visible for h in app.twin_links)
     assert np.isfinite(app.plot_dev.data[4]).all()  # twin X deviation is plotted
+    assert app.plot_dev.series[4].get("show") is True
     app.twin.value = False
     run(app, 0.05)
     assert len(app.runner.sims) == 1 and not any(h.visible for h in app.twin_links)
+    assert app.plot_dev.series[4].get("show") is False  # hidden, not NaN
+    assert all(np.isfinite(col).all() for col in app.plot_dev.data)
 
 
 def test_drop_obstacle_appears_in_the_scene_and_clear_removes_it(app: App) -> None:

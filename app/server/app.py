@@ -27,6 +27,8 @@ from app.scenario import OBSERVER_MODES, Controller, Obstacle, ScenarioError, lo
 PUBLISH_HZ = 30.0  # scene, status and plots go out at 30 Hz
 PLOT_POINTS = 250  # points per plotted series: the 8 s history decimated to ~30 Hz
 FORCE_SCALE = 0.01  # m of arrow per N
+TRACE_THICKNESS_M = 0.003  # viser line thickness is in world units (m)
+SPRING_THICKNESS_M = 0.005
 DROP_HEIGHT = 0.5  # m above the hand where dropped obstacles appear
 TWIN_OPACITY = 0.35
 MESHES = ASSETS / "arm7" / "meshes"
@@ -88,6 +90,7 @@ class App:
         self._last_version = -1
         self._obstacle_handles: dict[int, Any] = {}
         self._arrow_count = [-1, -1]
+        self._series_shown: tuple[bool, str] | None = None
         sc = runner.scenario
         self._target = np.array(sc.reaching.target, float)
         self._build_scene()
@@ -134,16 +137,16 @@ class App:
                                    wxyz=arm.link_wxyz[i], visible=False, cast_shadow=False,
                                    receive_shadow=False)
             self.twin_links.append(t)
-        self.ee = sc.add_icosphere("/markers/ee", radius=0.018, color=(240, 60, 60), position=arm.x)
-        self.ref = sc.add_icosphere("/markers/ref", radius=0.012, color=(60, 200, 90), opacity=0.7,
+        self.ee = sc.add_icosphere("/markers/ee", radius=0.03, color=(240, 60, 60), position=arm.x)
+        self.ref = sc.add_icosphere("/markers/ref", radius=0.036, color=(60, 200, 90), opacity=0.35,
                                     position=arm.x_ref)
         self.twin_ee = sc.add_icosphere("/markers/twin_ee", radius=0.015, color=TWIN_COLOR,
                                         position=arm.x, visible=False)
         self.trace = sc.add_line_segments("/markers/trace", np.zeros((1, 2, 3)), colors=(240, 90, 90),
-                                          thickness=2.0, visible=False)
+                                          thickness=TRACE_THICKNESS_M, visible=False)
         self.arrows: list[Any] = [None, None]
         self.spring = sc.add_line_segments("/markers/spring", np.zeros((1, 2, 3)), colors=(250, 210, 40),
-                                           thickness=3.0, visible=False)
+                                           thickness=SPRING_THICKNESS_M, visible=False)
         self.target = sc.add_transform_controls("/target", scale=0.15, disable_rotations=True,
                                                 position=self._target, visible=snap.task == "reaching")
         sc.add_icosphere("/target/ball", radius=0.015, color=(60, 120, 250))
@@ -240,7 +243,11 @@ class App:
                                           max=0.01, step=0.0001)
             self.noise_v = gui.add_number("Noise v std (rad/s)", initial_value=sc.noise.v_std, min=0.0,
                                           max=1.0, step=0.001)
-        self._plot_tab = tabs.add_tab("Plots")
+        # Plots live in their own panel beside the controls, always on screen (a uPlot
+        # created inside a hidden tab never sizes itself).
+        self._plot_panel = gui.add_panel()
+        self._plot_panel.dock_left()
+        self._plot_tab = self._plot_panel.add_tab("Plots")
         for h in (self.speed, self.cutoff, self.twin_cutoff, self.K, self.B, self.lumped_m, self.lumped_b,
                   self.null, self.viscous, self.coulomb, self.noise_q, self.noise_v, self.push_force,
                   self.push_duration, self.ob_size, self.ob_mass):
@@ -605,6 +612,8 @@ class App:
             self._obstacle_handles.pop(body).remove()
 
     def _plots(self, s: Snapshot) -> None:
+        """Send the decimated history. Absent or deselected series are hidden, never NaN
+        (uPlot's auto range breaks on NaN); the hidden twin columns repeat arm A's."""
         h = s.history
         t = h["t"][:, 0]
         if len(t) < 2:
@@ -614,15 +623,27 @@ class App:
         t = t[sl]
         dev = h["dev"][sl]
         twin = len(s.arms) > 1
-        nan = np.full_like(t, np.nan)
+        self._show_series(twin, self.joint_sel.value)
         self.plot_dev.data = (t, *(dev[:, i] for i in range(3)),
-                              *((dev[:, i] for i in range(3, 6)) if twin else (nan, nan, nan)))
+                              *(dev[:, i + 3 if twin else i] for i in range(3)))
         q = h["q"][sl]
-        sel = self.joint_sel.value
-        self.plot_q.data = (t, *(q[:, i] if sel in ("all", f"q{i + 1}") else nan for i in range(7)))
+        self.plot_q.data = (t, *(q[:, i] for i in range(7)))
         f = h["f"][sl]
         ax = "XYZ".index(self.force_axis.value)
-        self.plot_f.data = (t, f[:, ax], f[:, 3 + ax], f[:, 6 + ax] if twin else nan)
+        self.plot_f.data = (t, f[:, ax], f[:, 3 + ax], f[:, 6 + ax] if twin else f[:, ax])
+
+    def _show_series(self, twin: bool, joint: str) -> None:
+        key = (twin, joint)
+        if key == self._series_shown:
+            return
+        self._series_shown = key
+        dev = list(self.plot_dev.series)
+        self.plot_dev.series = tuple(dev[:4] + [{**d, "show": twin} for d in dev[4:]])  # type: ignore[misc]
+        q = list(self.plot_q.series)
+        self.plot_q.series = tuple(
+            [q[0]] + [{**d, "show": joint in ("all", f"q{i + 1}")} for i, d in enumerate(q[1:])])  # type: ignore[misc]
+        f = list(self.plot_f.series)
+        self.plot_f.series = (*f[:3], {**f[3], "show": twin})  # type: ignore[misc]
 
 
 def serve(runner: Runner, *, host: str = "127.0.0.1", port: int = 8080, verbose: bool = False) -> App:
