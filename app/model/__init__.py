@@ -103,6 +103,12 @@ def _inv3_spd_into(A: np.ndarray, out: np.ndarray) -> None:
     out.ravel()[:] = (c00 * r, c01, c02, c01, c11 * r, c12, c02, c12, c22 * r)
 
 
+# (r x w)_k = r_{k+1} w_{k+2} - r_{k+2} w_{k+1}: the indices into r and into the angular
+# rows (3..5) of a 6xN frame Jacobian, first product then second, for k = 0, 1, 2
+_CROSS_R = np.array([[1, 2, 0], [2, 0, 1]]).reshape(2, 3, 1)
+_CROSS_W = np.array([[5, 3, 4], [4, 5, 3]])
+
+
 class ArmModel:
     """Pinocchio model of the arm; `update(q, v)` fills one `TaskTerms` in place."""
 
@@ -134,6 +140,12 @@ class ArmModel:
         self._YMd = np.zeros((3, NV))
         self._W = np.zeros((3, 3))
         self._tau7 = np.zeros(NV)
+        # point Jacobian buffers, and views of each link frame's world position
+        self._link_x = tuple(self.data.oMf[i].translation for i in self.link_ids)
+        self._r = np.zeros(3)
+        self._r2 = np.zeros((2, 3, 1))
+        self._w2 = np.zeros((2, 3, NV))
+        self._rw = np.zeros((3, NV))
 
     @classmethod
     def from_urdf(cls, urdf: Path = ARM_URDF) -> ArmModel:
@@ -248,15 +260,13 @@ class ArmModel:
     def _point_jacobian_now(self, link: int, point_world: np.ndarray) -> np.ndarray:
         fid = self.link_ids[link - 1]
         J6 = pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED)
-        rx, ry, rz = (point_world - self.data.oMf[fid].translation).tolist()
-        # v_point = v_origin + w x r = Jv - r x Jw, the cross product row by row (np.cross's
-        # arithmetic, a_1 b_2 - a_2 b_1 and so on, without its axis shuffling)
-        wx, wy, wz = J6[3], J6[4], J6[5]
-        Jp = J6[:3].copy()
-        Jp[0] -= ry * wz - rz * wy
-        Jp[1] -= rz * wx - rx * wz
-        Jp[2] -= rx * wy - ry * wx
-        return Jp
+        r = np.subtract(point_world, self._link_x[link - 1], out=self._r)
+        # v_point = v_origin + w x r = Jv - r x Jw. The cross product as np.cross computes
+        # it, (r x w)_k = r_{k+1} w_{k+2} - r_{k+2} w_{k+1}, with both products of every
+        # row gathered at once: P[0] = r_{k+1} w_{k+2}, P[1] = r_{k+2} w_{k+1}
+        P = np.multiply(np.take(J6, _CROSS_W, axis=0, out=self._w2), np.take(r, _CROSS_R, out=self._r2),
+                        out=self._w2)
+        return np.subtract(J6[:3], np.subtract(P[0], P[1], out=self._rw))
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         return pin.rnea(self.model, self.data, q, v, a).copy()
