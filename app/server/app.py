@@ -185,6 +185,7 @@ class App:
         sc = self.runner.scenario
         c = sc.controller
         self.status = gui.add_markdown("sim time 0.000 s")
+        self.q_readout = gui.add_markdown("q (deg)")  # read-only joint angles; the browser test reads it
         self.fault = gui.add_markdown("", visible=False)
         self.notice = gui.add_markdown("", visible=False)
         tabs = gui.add_tab_group()
@@ -530,6 +531,7 @@ class App:
             f"**sim time {s.t:.3f} s** · {state} · real-time factor {s.rtf:.3f} "
             f"(speed {s.speed:.2f}x) · tick overruns {s.overruns} · clients connected {n_clients} · "
             f"observer {arms}" + (f" · recording {s.recording}" if s.recording else ""))
+        self.q_readout.content = "q (deg) " + " ".join(f"{v:.2f}" for v in np.rad2deg(s.arms[0].q))
         if s.fault:
             self.fault.content = f"**Simulation stopped:** {s.fault}. Press **Reset** to start again."
             self.fault.visible = True
