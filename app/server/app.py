@@ -208,8 +208,9 @@ class App:
             self.push_duration = gui.add_number("Push duration (s)", initial_value=0.2, min=0.001,
                                                 max=5.0, step=0.01)
             self.push = gui.add_button("Push")
-            self.ob_shape = gui.add_dropdown("Obstacle shape", ("sphere", "box"), initial_value="sphere")
-            self.ob_size = gui.add_number("Obstacle size (m)", initial_value=0.05, min=0.02, max=0.3,
+            # a box by default: the plant gives obstacles no rolling resistance, so a sphere rolls away
+            self.ob_shape = gui.add_dropdown("Obstacle shape", ("box", "sphere"), initial_value="box")
+            self.ob_size = gui.add_number("Obstacle size (m)", initial_value=0.06, min=0.02, max=0.3,
                                           step=0.01)
             self.ob_mass = gui.add_number("Obstacle mass (kg)", initial_value=0.5, min=0.01, max=20.0,
                                           step=0.05)
