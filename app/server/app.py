@@ -35,8 +35,8 @@ MESHES = ASSETS / "arm7" / "meshes"
 LINKS = tuple(f"link{i}" for i in range(1, 8))
 ARM_COLOR = (170, 180, 200)
 TWIN_COLOR = (90, 160, 255)
-CAMERA_POSITION = (1.3, -1.2, 1.35)  # m: in front of the arm, a little above the shoulder
-CAMERA_LOOK_AT = (0.25, -0.15, 0.8)
+CAMERA_POSITION = (1.9, -0.7, 1.3)  # m: in front of the arm, a little above the shoulder
+CAMERA_LOOK_AT = (0.35, -0.15, 0.55)  # between the hand and where dropped obstacles land
 Q_FREQS = np.logspace(-1, np.log10(0.5 / DT) - 0.01, 200)  # Hz, the |Q| plot's x axis
 
 # (label, lo, hi) of every ranged input: the GUI refuses anything outside.
