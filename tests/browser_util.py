@@ -38,8 +38,10 @@ CHROMIUM_ARGS = [
     "--disable-component-update",
     "--disable-sync",
 ]
+# viser's start-up banner names the address it really listens on (a table row `HTTP | url`)
+_BANNER_RE = re.compile(r"HTTP\W+(http://[0-9A-Za-z.:\[\]-]+)")
 SERVER_START_TIMEOUT_S = 90.0  # importing pinocchio + pybullet + viser on a busy 2-core machine
-UI_TIMEOUT_S = 30.0  # first page load compiles viser's client shaders in software
+UI_TIMEOUT_S = 90.0  # the first page load (shaders compiled in software) on a busy 2-core machine
 
 
 def free_port() -> int:
@@ -68,7 +70,12 @@ class ServerProcess:
     @classmethod
     def start(cls, argv: Sequence[str], port: int, log_path: Path,
               env: dict[str, str] | None = None) -> ServerProcess:
-        """Start `argv` (which must listen on HOST:port) and wait until it answers HTTP."""
+        """Start `argv` (asked to listen on HOST:port) and wait until it answers HTTP.
+
+        The URL is the one the server prints in viser's banner (`HTTP  http://host:port`): if
+        another process took `port` between `free_port()` and the start, viser picks another
+        one, and waiting on the requested port would find that other process instead.
+        """
         log_path.parent.mkdir(parents=True, exist_ok=True)
         log_file = log_path.open("wb")
         full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
@@ -76,11 +83,26 @@ class ServerProcess:
                                 stdin=subprocess.DEVNULL, env=full_env, start_new_session=True)
         server = cls(f"http://{HOST}:{port}/", proc, log_path, log_file)
         try:
+            server.url = server._wait_banner(SERVER_START_TIMEOUT_S)
             server._wait_http(SERVER_START_TIMEOUT_S)
         except BaseException:
             server.stop()
             raise
         return server
+
+    def _wait_banner(self, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = _BANNER_RE.search(self.log())
+            if m:
+                return m.group(1).rstrip("/") + "/"
+            code = self.proc.poll()
+            if code is not None:
+                raise RuntimeError(f"server exited with code {code} before serving\n"
+                                   f"--- server output ---\n{self.log()}")
+            time.sleep(0.1)
+        raise RuntimeError(f"server printed no `HTTP http://...` line within {timeout_s:.0f} s\n"
+                           f"--- server output ---\n{self.log()}")
 
     def _wait_http(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -102,7 +124,8 @@ class ServerProcess:
                            f"--- server output ---\n{self.log()}")
 
     def log(self) -> str:
-        self._log_file.flush()
+        if not self._log_file.closed:
+            self._log_file.flush()
         return self.log_path.read_text(errors="replace")
 
     def stop(self) -> int | None:
@@ -149,11 +172,13 @@ def sim_time(page: Any) -> float | None:
 
 def wait_until(page: Any, what: str, predicate: Callable[[], Any],
                timeout_s: float = UI_TIMEOUT_S, poll_s: float = 0.1) -> Any:
-    """Poll `predicate` (letting the page run) until it returns something truthy; fail naming `what`."""
+    """Poll `predicate` (letting the page run) until it returns something other than None; return that.
+
+    Fails naming `what` and showing the page's text after `timeout_s`."""
     deadline = time.monotonic() + timeout_s
     while True:
         value = predicate()
-        if value:
+        if value is not None:
             return value
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}\n"
