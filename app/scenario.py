@@ -103,8 +103,10 @@ class Reaching:
     """Human-like reaching law of Section VII, eq. (21)-(25)."""
 
     target: Vec3 = (0.40, -0.34, 0.79)  # m, world (0.2 m left and 0.1 m up of q0's hand... see README)
-    # Chosen by the seeded random search `tsdob experiment reaching --tune 80` (best of 80,
-    # docs/REPRODUCTION.md): heavy arm damping, light wrist damping and stiffness.
+    # Stiff spring, short muscle filter: the only set found that reaches and stays stable for
+    # both observers (not human-like: a 3 m/s early spike). The seeded search for a bell-shaped
+    # reach (`tsdob experiment reaching --tune N --stage 1..5`) found none that also stays
+    # stable: docs/REPRODUCTION.md, Reaching.
     C: Vec7 = (30.0, 30.0, 30.0, 30.0, 1.7, 1.7, 1.7)  # peak joint damping C_i, N m s/rad
     f: Vec7 = (1.0, 1.0, 1.0, 1.0, 0.63, 0.63, 0.63)  # muscle stiffness coefficients f_i
     k: float = 790.0  # virtual spring, N/m

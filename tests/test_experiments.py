@@ -6,11 +6,14 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from app.cli import main as tsdob
-from app.experiments.metrics import finite_tree, regulation_metrics, simulate
+from app.experiments.metrics import Trace, finite_tree, regulation_metrics, simulate
+from app.experiments.reaching import deviation, movement, unperturbed
 from app.experiments.regulation import PAPER_STD_MM
 from app.paths import SCENARIOS
-from app.scenario import load
+from app.scenario import Scenario, load
 
 AXES = ("X", "Y", "Z")
 
@@ -51,8 +54,11 @@ def test_reaching_command_writes_results_and_figures(tmp_path: Path) -> None:
     assert set(r["observers"]) == {"nonlinear", "lumped"}
     for o in r["observers"].values():
         for run in ("unperturbed", "perturbed"):
-            for key in ("straightness", "peak_time_fraction", "peak_speed_m_s", "final_error_mm"):
+            for key in ("straightness", "peak_time_fraction", "peak_speed_m_s", "final_error_mm",
+                        "overshoot_mm"):
                 assert _finite(o[run][key]), (run, key)
+            t5 = o[run]["time_to_5mm_s"]  # None: not within 5 mm of the target by the end
+            assert t5 is None or 0.0 <= t5 <= 0.2
         d = o["deviation"]
         for kind in ("equal_time", "path_distance"):
             assert _finite(d[kind]["max_mm"]) and _finite(d[kind]["rms_mm"])
@@ -93,8 +99,49 @@ def test_regulation_studies_block_on_a_short_run(tmp_path: Path) -> None:
     assert rc == 0
     st = json.loads((out / "results.json").read_text())["studies"]
     assert len(st["lumped_mass_grid"]["rows"]) == len(st["nonlinear_cutoff_grid"]["rows"]) == 9
-    assert set(st["coriolis"]) == {"full", "paper", "paper_cutoff_grid"}
-    for key in ("lumped_paper_cutoff", "nonlinear_cutoff_limit"):
+    assert set(st["coriolis"]) == {"full", "paper", "full_cutoff_grid"}  # default form: eq. 7's
+    assert len(st["coriolis"]["full_cutoff_grid"]["rows"]) == 9
+    for key in ("lumped_paper_cutoff", "nonlinear_cutoff_limit", "nonlinear_full_cutoff_limit"):
         assert st[key]["rows"] and "max_stable_cutoff_hz" in st[key]
     assert st["lambda_q0_diag_kg"]["X"] > st["lambda_q0_diag_kg"]["Y"] > 0.0
     assert "Equal-care studies" in (out / "results.md").read_text()
+
+
+def _line_trace(x: np.ndarray, target: np.ndarray) -> Trace:
+    n = len(x)
+    z = np.zeros((n, 3))
+    return Trace(np.arange(n) * 1e-3, np.zeros((n, 7)), x, z, z, z, np.tile(target, (n, 1)), None)
+
+
+def test_reach_metrics_on_a_known_path() -> None:
+    """time_to_5mm_s and overshoot_mm on a straight 0.2 m path that overshoots by 10 mm and
+    comes back: the hand is inside 5 mm from the last sample at which it was outside + 1."""
+    target = np.array([0.2, 0.0, 0.0])
+    s = np.concatenate([np.linspace(0.0, 0.21, 500), np.linspace(0.21, 0.2, 200), np.full(300, 0.2)])
+    x = np.stack([s, np.zeros_like(s), np.zeros_like(s)], axis=1)
+    m = movement(_line_trace(x, target))
+    assert abs(m["overshoot_mm"] - 10.0) < 1e-9
+    k_out = int(np.nonzero(np.abs(s - 0.2) > 0.005)[0][-1])
+    assert m["time_to_5mm_s"] == (k_out + 1) * 1e-3
+    assert m["final_error_mm"] < 1e-9
+    assert abs(m["straightness_whole_run"] - 0.01 / 0.22) < 1e-9  # 10 mm beyond the end / 0.22 m
+    short = movement(_line_trace(x[:600] * 0.5, target))  # stops 100 mm short: never within 5 mm
+    assert short["time_to_5mm_s"] is None and short["overshoot_mm"] == 0.0
+
+
+def test_canonical_reach_holds_the_path_while_the_joints_deviate() -> None:
+    """Behaviour (Figs. 12-15): with both observers the defaults bring the hand within 45 mm of
+    the 224 mm target in 1.5 s, and the perturbations turn joint 5 by several degrees (and
+    the other joints by degrees) while the hand's path stays within 40 mm of the unperturbed one."""
+    s: Scenario = load(SCENARIOS / "reaching.toml")
+    for mode in ("nonlinear", "lumped"):
+        sc = s.with_observer(mode)  # type: ignore[arg-type]
+        a = simulate(unperturbed(sc), quiet=True)
+        b = simulate(sc, quiet=True)
+        assert a.completed and b.completed, mode
+        ma, mb = movement(a), movement(b)
+        assert ma["final_error_mm"] < 45.0 and mb["final_error_mm"] < 45.0, (mode, ma, mb)
+        d = deviation(a, b)
+        q = d["max_joint_dev_deg"]
+        assert q["q5"] > 8.0 and q["q1"] > 2.0 and q["q3"] > 2.0, (mode, q)
+        assert d["path_distance"]["max_mm"] < 40.0, (mode, d["path_distance"])

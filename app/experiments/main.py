@@ -27,6 +27,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="regulation: bisect the push factor that puts the lumped std at the paper's 5.77 mm")
     p.add_argument("--tune", type=int, metavar="N",
                    help="reaching: run the seeded random search over C, k, tau with N samples instead")
+    p.add_argument("--stage", type=int, default=1, choices=(1, 2, 3, 4, 5),
+                   help="reaching --tune: which search box (reaching.TUNE_BOXES; the seed is the stage)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return p
 
@@ -55,7 +57,7 @@ def main(argv: list[str]) -> int:
         from app.experiments import reaching
 
         if args.tune:
-            rows = reaching.tune(s, args.tune, quiet=args.quiet)
+            rows = reaching.tune(s, args.tune, stage=args.stage, quiet=args.quiet)
             out.mkdir(parents=True, exist_ok=True)
             (out / "tune.json").write_text(json.dumps(rows, indent=2) + "\n")
             for row in rows[:5]:

@@ -16,7 +16,12 @@ Metrics per observer (mm, deg):
   movement time (onset at t = 0, end when the speed first falls below 5 % of its peak
   after the peak, the usual motor-control convention), final error to the target.
 
-`tune(...)` is the documented random search that chose the `Reaching` defaults.
+- ``time_to_5mm_s``: the time after which the hand stays within 5 mm of the target (None:
+  never in the run); ``overshoot_mm``: how far it went past the target along the start ->
+  target direction.
+
+`tune(s, n, stage)` is the documented seeded random search (`TUNE_BOXES`, seed = stage) for
+a human-like reach; docs/REPRODUCTION.md reports its five stages and why none gave one.
 """
 
 from __future__ import annotations
@@ -43,7 +48,9 @@ from app.scenario import Reaching, Scenario, to_dict
 
 OBSERVERS = ("nonlinear", "lumped")
 END_SPEED_FRACTION = 0.05  # movement end: speed below 5 % of its peak (after the peak)
-HUMAN_MOVEMENT_TIME_S = 0.6  # a 0.2 m human reach takes about half a second or more
+HUMAN_MOVEMENT_TIME_S = (0.5, 1.0)  # s: a 0.2 m human reach takes about half a second to a second
+HUMAN_PEAK_SPEED_M_S = 0.8  # s: well under 1 m/s for a 0.2 m reach
+REACHED_TOL_M = 0.005  # "reached": within 5 mm of the target and staying there
 
 
 def movement(tr: Trace) -> dict[str, Any]:
@@ -66,8 +73,26 @@ def movement(tr: Trace) -> dict[str, Any]:
         "error_at_movement_end_mm": float(np.linalg.norm(tr.x[ke] - target) * 1e3),
         "final_error_mm": float(np.linalg.norm(tr.x[-1] - target) * 1e3),
         "residual_speed_last_0.2s_m_s": float(sp[-200:].max()),
+        "time_to_5mm_s": _time_within(tr, target, REACHED_TOL_M),
+        "overshoot_mm": _overshoot_mm(tr.x, target),
         "distance_to_target_mm": float(np.linalg.norm(tr.x[0] - target) * 1e3),
     }
+
+
+def _time_within(tr: Trace, target: np.ndarray, tol_m: float) -> float | None:
+    """First time after which the hand stays within `tol_m` of the target (None if it never does)."""
+    r = np.linalg.norm(tr.x - target, axis=1)
+    out = np.nonzero(r > tol_m)[0]
+    if not len(out):
+        return 0.0
+    return float(tr.t[out[-1] + 1]) if out[-1] + 1 < len(tr.t) else None
+
+
+def _overshoot_mm(x: np.ndarray, target: np.ndarray) -> float:
+    """How far the hand went past the target along the start -> target direction, mm."""
+    u = target - x[0]
+    u = u / max(float(np.linalg.norm(u)), 1e-12)
+    return float(max(0.0, float(((x - target) @ u).max())) * 1e3)
 
 
 def deviation(a: Trace, b: Trace) -> dict[str, Any]:
@@ -132,14 +157,15 @@ def _f(v: Any, fmt: str = ".2f") -> str:
 def markdown(r: dict[str, Any]) -> str:
     lines = [f"# Reaching: {r['scenario_file']}", "",
              "| observer | run | peak speed (m/s) | peak time / movement time | movement end (s) | "
-             "straightness | error at end (mm) | final error (mm) | completed |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "straightness | error at end (mm) | final error (mm) | within 5 mm from (s) | completed |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for mode, o in r["observers"].items():
         for k in ("unperturbed", "perturbed"):
             m = o[k]
             lines.append(f"| {mode} | {k} | {_f(m['peak_speed_m_s'])} | {_f(m['peak_time_fraction'])} | "
                          f"{_f(m['movement_end_s'])} | {_f(m['straightness'], '.3f')} | "
                          f"{_f(m['error_at_movement_end_mm'], '.1f')} | {_f(m['final_error_mm'], '.1f')} | "
+                         f"{_f(m['time_to_5mm_s']) if m['time_to_5mm_s'] is not None else 'never'} | "
                          f"{'yes' if m['completed'] else 'NO: ' + str(m['unstable'])} |")
     lines += ["", "| observer | equal-time max (mm) | equal-time RMS (mm) | path-distance max (mm) | "
                   "path-distance RMS (mm) | max joint dev (deg) q1..q7 |", "|---|---|---|---|---|---|"]
@@ -153,38 +179,76 @@ def markdown(r: dict[str, Any]) -> str:
 
 
 # ---------------------------------------------------------------------- tuning
-def tune_cost(m: dict[str, Any]) -> float:
-    """Lower is better: quasi-straight, bell-shaped (peak near the middle), on target, at rest."""
+TUNE_BOXES: dict[int, dict[str, tuple[float, float]]] = {  # log-uniform; stage n uses seed n
+    1: {  # broad: f of joints 1-4 is 1 (k sets the arm's stiffness)
+        "k": (5.0, 500.0),  # N/m
+        "f_wrist": (0.05, 1.5),  # joints 5-7
+        "C_arm": (0.5, 30.0),  # N m s/rad, joints 1-4
+        "C_wrist": (0.005, 1.0),  # N m s/rad, joints 5-7
+        "tau": (0.03, 0.25),  # s, muscle low-pass, all joints
+    },
+    2: {  # around stage 1's best, which stopped ~70 mm short (task damping ~500 N s/m in X)
+        "k": (10.0, 80.0), "f_wrist": (0.3, 0.7), "C_arm": (8.0, 40.0), "C_wrist": (0.2, 0.8),
+        "tau": (0.04, 0.12),
+    },
+    3: {  # task damping per unit nominal mass ~5-10 1/s in Y, Z (the 1-D analysis in REPRODUCTION.md)
+        "k": (5.0, 60.0), "f_wrist": (0.2, 1.0), "C_arm": (1.0, 8.0), "C_wrist": (0.01, 0.1),
+        "tau": (0.04, 0.15),
+    },
+    4: {  # stage 3 and a C_wrist grid showed the wrist spins away below C_wrist ~ 0.3: keep it above
+        "k": (5.0, 200.0), "f_wrist": (0.2, 1.5), "C_arm": (2.0, 40.0), "C_wrist": (0.3, 1.5),
+        "tau": (0.03, 0.2),
+    },
+    5: {  # every low-k sample of stages 1-4 drifted off after the reach (and lumped diverged within
+        # 4 s): run 3 s, both observers, over stiffer springs and heavier damping
+        "k": (20.0, 800.0), "f_wrist": (0.3, 1.0), "C_arm": (5.0, 60.0), "C_wrist": (0.3, 3.0),
+        "tau": (0.03, 0.25),
+    },
+}
+STAGE_OBSERVERS = {5: ("nonlinear", "lumped")}  # stages not listed score TUNE_OBSERVERS
+TUNE_OBSERVERS = ("nonlinear",)  # the paper's scheme (Figs. 12-15); lumped is reported as measured
+
+
+def tune_cost(m: dict[str, Any], duration_s: float) -> float:
+    """Lower is better: quasi-straight, one bell-shaped speed peak near the middle of a 0.5-1.0 s
+    movement, well under 1 m/s, no overshoot, and within 5 mm of the target early."""
     if not m["completed"]:
         return math.inf
-    return (m["straightness"] / 0.05 + abs(m["peak_time_fraction"] - 0.5) / 0.1
-            + m["error_at_movement_end_mm"] / 20.0 + m["final_error_mm"] / 10.0
-            + abs(m["movement_end_s"] - HUMAN_MOVEMENT_TIME_S) / 0.1
-            + m["residual_speed_last_0.2s_m_s"] / 0.05 + (0.0 if m["movement_ended"] else 5.0))
+    lo, hi = HUMAN_MOVEMENT_TIME_S
+    t5 = m["time_to_5mm_s"]
+    t5 = duration_s + m["final_error_mm"] / 10.0 if t5 is None else t5
+    return (m["straightness"] / 0.05 + abs(m["peak_time_fraction"] - 0.475) / 0.05
+            + max(0.0, m["peak_speed_m_s"] - HUMAN_PEAK_SPEED_M_S) / 0.1
+            + max(0.0, lo - m["movement_end_s"], m["movement_end_s"] - hi) / 0.1
+            + t5 / 0.2 + m["overshoot_mm"] / 5.0 + m["residual_speed_last_0.2s_m_s"] / 0.02
+            + (0.0 if m["movement_ended"] else 5.0))
 
 
-def tune(s: Scenario, samples: int, seed: int = 1, quiet: bool = False) -> list[dict[str, Any]]:
-    """Seeded log-uniform random search over (C shoulder/elbow, C wrist, f wrist, k, tau),
-    scored by `tune_cost` summed over both observers on the unperturbed reach.
-    f of joints 1-4 is 1 (k sets the arm's stiffness); f of the wrist joints 5-7 is searched."""
-    rng = np.random.default_rng(seed)
+def with_params(r: Reaching, *, k: float, f_wrist: float, C_arm: float, C_wrist: float,
+                tau: float) -> Reaching:
+    return replace(r, C=(C_arm,) * 4 + (C_wrist,) * 3, f=(1.0,) * 4 + (f_wrist,) * 3, k=k, tau=(tau,) * 7)
+
+
+def tune(s: Scenario, samples: int, stage: int = 1, quiet: bool = False) -> list[dict[str, Any]]:
+    """Seeded (seed = stage) log-uniform random search over `TUNE_BOXES[stage]`, scored by `tune_cost` on the
+    unperturbed reach of the observers in `TUNE_OBSERVERS` (summed)."""
+    rng = np.random.default_rng(stage)
     rows = []
     for i in range(samples):
-        cs, cw, fw, k, tau = (float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
-                              for lo, hi in ((2.0, 60.0), (0.2, 5.0), (0.05, 1.0), (20.0, 1000.0),
-                                             (0.003, 0.15)))
-        r = replace(s.reaching, C=(cs, cs, cs, cs, cw, cw, cw), f=(1.0, 1.0, 1.0, 1.0, fw, fw, fw),
-                    k=k, tau=(tau,) * 7)
-        sc = replace(unperturbed(s), reaching=r)
-        ms = {mode: movement(simulate(_reaching(sc, mode), "", quiet=True)) for mode in OBSERVERS}
-        cost = sum(tune_cost(m) for m in ms.values())
-        rows.append({"C_arm": cs, "C_wrist": cw, "f_wrist": fw, "k": k, "tau": tau, "cost": cost,
-                     **{f"{mode}_{key}": ms[mode][key] for mode in OBSERVERS
-                        for key in ("straightness", "peak_time_fraction", "error_at_movement_end_mm",
-                                    "final_error_mm", "residual_speed_last_0.2s_m_s")}})
+        p = {name: float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+             for name, (lo, hi) in TUNE_BOXES[stage].items()}
+        sc = replace(unperturbed(s), reaching=with_params(s.reaching, **p))
+        observers = STAGE_OBSERVERS.get(stage, TUNE_OBSERVERS)
+        ms = {mode: movement(simulate(_reaching(sc, mode), "", quiet=True)) for mode in observers}
+        cost = sum(tune_cost(m, s.duration) for m in ms.values())
+        rows.append({**p, "cost": cost,
+                     **{f"{mode}_{key}": ms[mode][key] for mode in observers
+                        for key in ("peak_speed_m_s", "peak_time_fraction", "movement_end_s", "straightness",
+                                    "time_to_5mm_s", "overshoot_mm", "final_error_mm",
+                                    "residual_speed_last_0.2s_m_s")}})
         if not quiet:
-            print(f"tune {i + 1}/{samples}: C_arm {cs:.2f} C_wrist {cw:.2f} f_wrist {fw:.2f} "
-                  f"k {k:.0f} tau {tau:.3f} -> cost {cost:.2f}", file=sys.stderr, flush=True)
+            print(f"tune {i + 1}/{samples}: " + " ".join(f"{k} {v:.3g}" for k, v in p.items())
+                  + f" -> cost {cost:.2f}", file=sys.stderr, flush=True)
     return sorted(rows, key=lambda r: r["cost"])
 
 

@@ -11,7 +11,8 @@ the equal-care studies documented in docs/REPRODUCTION.md:
 - ``lumped_paper_cutoff``: the paper's lumped values at rising cut-offs, and the largest
   cut-off at which they stay stable (bisection between grid points).
 - ``coriolis``: the nonlinear model with mu = exact task-space Coriolis force ("full")
-  vs Gamma x_dot as printed in eq. 7 ("paper").
+  vs Gamma x_dot as printed in eq. 7 ("paper", the default), at 20 Hz, and the cut-off grid
+  and stability limit for the form the scenario does not use.
 
 `find_paper_point(scenario)` bisects the push scale factor (`Scenario.scaled_pushes`)
 until the lumped observer's std averaged over X, Y, Z is the paper's (5.77 mm).
@@ -121,21 +122,25 @@ def studies(s: Scenario, quiet: bool = False) -> dict[str, Any]:
     out["nonlinear_cutoff_grid"] = {"coriolis": s.controller.coriolis, "rows": rows, "best": _best(rows)}
 
     say("coriolis full vs paper")
-    cor = {}
+    cor: dict[str, Any] = {}
     for kind in ("full", "paper"):
         sc = _with_cutoff(s, "nonlinear", s.controller.cutoff_hz, coriolis=kind)
         cor[kind] = _brief(run(sc, f"nonlinear coriolis={kind}"))
+    other = "full" if s.controller.coriolis == "paper" else "paper"
     rows = []
-    for c in GRID:
+    for c in GRID:  # the same grid for the other Coriolis form than the scenario's
         fc = s.controller.cutoff_hz * c
-        rows.append(_row("cutoff_hz", fc, run(_with_cutoff(s, "nonlinear", fc, coriolis="paper"),
-                                              f"nonlinear paper {fc:.0f} Hz")))
-    cor["paper_cutoff_grid"] = {"rows": rows, "best": _best(rows)}
+        rows.append(_row("cutoff_hz", fc, run(_with_cutoff(s, "nonlinear", fc, coriolis=other),
+                                              f"nonlinear {other} {fc:.0f} Hz")))
+    cor[f"{other}_cutoff_grid"] = {"rows": rows, "best": _best(rows)}
     out["coriolis"] = cor
 
     for mode, key in (("lumped", "lumped_paper_cutoff"), ("nonlinear", "nonlinear_cutoff_limit")):
         say(f"{mode} stability limit over cut-off")
         out[key] = _stability_limit(s, mode, run)
+    say(f"nonlinear ({other} Coriolis) stability limit over cut-off")
+    out[f"nonlinear_{other}_cutoff_limit"] = _stability_limit(replace(s, controller=replace(
+        s.controller, coriolis=other)), "nonlinear", run)
     return out
 
 
@@ -304,20 +309,24 @@ def markdown(r: dict[str, Any]) -> str:
             lines.append(f"| {name} | {' | '.join(_f(s[a]) for a in AXES)} | {_f(b['mean_std_mm'])} | "
                          f"{'yes' if b['held'] else 'no'} |")
 
-        add("lumped, paper M' (canonical)", _brief_from_obs(obs["lumped"]))
+        add("lumped, paper M' (this scenario)", _brief_from_obs(obs["lumped"]))
         add("lumped, M' = diag Lambda(q0)", st["lumped_diag_lambda"])
         g = st["lumped_mass_grid"]["best"]
         add(f"lumped, best of grid (M' = {_f(g['scale']) if g else 'n/a'} diag Lambda)", g)
-        add("nonlinear full, 20 Hz (canonical)", st["coriolis"]["full"])
-        g = st["nonlinear_cutoff_grid"]["best"]
-        add(f"nonlinear full, best cut-off ({_f(g['cutoff_hz'], '.0f') if g else 'n/a'} Hz)", g)
-        add("nonlinear paper-Gamma, 20 Hz", st["coriolis"]["paper"])
-        g = st["coriolis"]["paper_cutoff_grid"]["best"]
-        add(f"nonlinear paper-Gamma, best cut-off ({_f(g['cutoff_hz'], '.0f') if g else 'n/a'} Hz)", g)
-        for key, name in (("lumped_paper_cutoff", "paper lumped"), ("nonlinear_cutoff_limit", "nonlinear")):
+        own = r["scenario"]["controller"]["coriolis"]
+        other = "full" if own == "paper" else "paper"
+        name = {"full": "nonlinear full mu", "paper": "nonlinear Gamma x_dot (eq. 7)"}
+        add(f"{name['full']}, 20 Hz", st["coriolis"]["full"])
+        add(f"{name['paper']}, 20 Hz", st["coriolis"]["paper"])
+        for kind, g in ((own, st["nonlinear_cutoff_grid"]["best"]),
+                        (other, st["coriolis"][f"{other}_cutoff_grid"]["best"])):
+            add(f"{name[kind]}, best cut-off ({_f(g['cutoff_hz'], '.0f') if g else 'n/a'} Hz)", g)
+        for key, label in (("lumped_paper_cutoff", "paper lumped"),
+                           ("nonlinear_cutoff_limit", name[own]),
+                           (f"nonlinear_{other}_cutoff_limit", name[other])):
             lim = st[key]
             lines.append("")
-            lines.append(f"Stability limit, {name}: held up to {_f(lim['max_stable_cutoff_hz'], '.0f')} Hz; "
+            lines.append(f"Stability limit, {label}: held up to {_f(lim['max_stable_cutoff_hz'], '.0f')} Hz; "
                          f"first unstable grid cut-off {_f(lim['first_unstable_cutoff_hz'], '.0f')} Hz "
                          f"(searched to {lim['searched_up_to_hz']:g} Hz; {lim['criterion']}).")
     pp = r.get("paper_point_search")
