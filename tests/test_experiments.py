@@ -10,7 +10,7 @@ import numpy as np
 
 from app.cli import main as tsdob
 from app.experiments.metrics import Trace, finite_tree, regulation_metrics, simulate
-from app.experiments.reaching import deviation, movement, unperturbed
+from app.experiments.reaching import deviation, movement, point_mass_reach, unperturbed
 from app.experiments.regulation import PAPER_STD_MM
 from app.paths import SCENARIOS
 from app.scenario import Scenario, load
@@ -145,3 +145,16 @@ def test_canonical_reach_holds_the_path_while_the_joints_deviate() -> None:
         q = d["max_joint_dev_deg"]
         assert q["q5"] > 8.0 and q["q1"] > 2.0 and q["q3"] > 2.0, (mode, q)
         assert d["path_distance"]["max_mm"] < 40.0, (mode, d["path_distance"])
+
+
+def test_point_mass_model_of_the_reaching_law() -> None:
+    """The 1-D model behind docs/REPRODUCTION.md: with light damping per unit mass the law gives
+    a bell (peak near mid-movement, < 1 m/s) that arrives within 5 mm in under a second; with the
+    damping this arm's wrist needs, a spring stiff enough to arrive spikes at > 3 m/s, and a
+    100 ms muscle filter on that loop diverges."""
+    soft = point_mass_reach(12.458, 6.531, 0.08)
+    assert 0.4 < soft.peak_time_fraction < 0.6 and soft.peak_speed_m_s < 1.0, soft
+    assert soft.time_to_5mm_s is not None and soft.time_to_5mm_s < 1.0, soft
+    stiff = point_mass_reach(1100.0, 66.0, 0.03)
+    assert stiff.peak_speed_m_s > 3.0 and not stiff.diverged, stiff
+    assert point_mass_reach(1100.0, 66.0, 0.1).diverged

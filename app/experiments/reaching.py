@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import math
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -176,6 +176,52 @@ def markdown(r: dict[str, Any]) -> str:
         lines.append(f"| {mode} | {_f(et['max_mm'], '.1f')} | {_f(et['rms_mm'], '.1f')} | "
                      f"{_f(pd['max_mm'], '.1f')} | {_f(pd['rms_mm'], '.1f')} | {qd} |")
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------- 1-D model
+@dataclass(frozen=True)
+class PointMassReach:
+    peak_speed_m_s: float
+    peak_time_s: float
+    movement_end_s: float  # speed below 5 % of the peak, after it
+    peak_time_fraction: float
+    time_to_5mm_s: float | None  # None: never within 5 mm to the end
+    final_error_mm: float
+    diverged: bool
+
+
+def point_mass_reach(w2: float, c: float, tau: float, *, r0: float = 0.2236, duration: float = 2.0,
+                     dt: float = 1e-3) -> PointMassReach:
+    """Eq. (21)-(25) on a unit point mass along the reach line (what an exact DOB makes each
+    task axis, ignoring coupling): x'' = -W_f[c sin(phi) x' + w2 cos(phi) x], x(0) = r0.
+
+    w2 = k f / m (1/s^2), c = task damping / m (1/s), tau: muscle filter (s). Returns the
+    peak speed (m/s), its time (s), the movement end (speed < 5 % of the peak, s), the peak
+    fraction, the time after which |x| stays under 5 mm (None: never) and the final |x| (mm);
+    a diverging run returns its numbers as they are (huge)."""
+    x, v, y = r0, 0.0, 0.0
+    a = math.exp(-dt / tau)
+    n = round(duration / dt)
+    xs = np.empty(n)
+    vs = np.empty(n)
+    for i in range(n):
+        phi = min(max(math.pi * (r0 - abs(x)) / (2.0 * r0), 0.0), 0.5 * math.pi)
+        y = a * y + (1.0 - a) * (c * math.sin(phi) * v + w2 * math.cos(phi) * x)
+        v -= y * dt
+        x += v * dt
+        if not (math.isfinite(x) and abs(x) < 1e3):
+            xs, vs = xs[: i + 1], vs[: i + 1]
+            xs[i], vs[i] = x, abs(v)
+            break
+        xs[i], vs[i] = x, abs(v)
+    kp = int(np.argmax(vs))
+    below = np.nonzero(vs[kp:] < END_SPEED_FRACTION * vs[kp])[0]
+    ke = kp + int(below[0]) if len(below) else len(vs) - 1
+    out = np.nonzero(np.abs(xs) > REACHED_TOL_M)[0]
+    t5 = 0.0 if not len(out) else (float(out[-1] + 1) * dt if out[-1] + 1 < n else None)
+    diverged = bool(len(xs) < n)
+    return PointMassReach(float(vs[kp]), (kp + 1) * dt, (ke + 1) * dt, (kp + 1) / (ke + 1),
+                          None if diverged else t5, float(abs(xs[-1]) * 1e3), diverged)
 
 
 # ---------------------------------------------------------------------- tuning
