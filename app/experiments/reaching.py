@@ -298,4 +298,32 @@ def tune(s: Scenario, samples: int, stage: int = 1, quiet: bool = False) -> list
     return sorted(rows, key=lambda r: r["cost"])
 
 
-__all__ = ["Reaching", "run", "tune"]
+SCREEN_DURATION_S = 4.0  # long-run screen: does the hand stay near the target after the reach?
+
+
+def screen(s: Scenario, params: list[dict[str, float]], duration_s: float = SCREEN_DURATION_S,
+           quiet: bool = False) -> list[dict[str, Any]]:
+    """Run each parameter set (keys of `with_params`) unperturbed for `duration_s` with both
+    observers; "ok" when both complete and end no farther from the target than at 1.5 s
+    (or 30 mm, whichever is larger)."""
+    rows = []
+    for p in params:
+        sc = replace(unperturbed(s), reaching=with_params(s.reaching, **p), duration=duration_s)
+        row: dict[str, Any] = dict(p)
+        ok = True
+        for mode in ("nonlinear", "lumped"):
+            tr = simulate(_reaching(sc, mode), "", quiet=True)
+            r = np.linalg.norm(tr.x - tr.x_ref[0], axis=1) * 1e3
+            e15 = float(r[min(1500, len(r) - 1)])
+            e_end = float(r[-1]) if tr.completed else math.inf
+            row.update({f"{mode}_completed": tr.completed, f"{mode}_error_1.5s_mm": e15,
+                        f"{mode}_error_end_mm": e_end})
+            ok = ok and tr.completed and e_end <= max(e15, 30.0)
+        row["ok"] = ok
+        rows.append(row)
+        if not quiet:
+            print(f"screen: {p} -> {'ok' if ok else 'no'}", file=sys.stderr, flush=True)
+    return rows
+
+
+__all__ = ["Reaching", "run", "screen", "tune"]
