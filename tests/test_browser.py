@@ -40,8 +40,8 @@ Q_RE = re.compile(r"q \(deg\)\s*((?:[-+]?\d+(?:\.\d+)?[\s,]+){6}[-+]?\d+(?:\.\d+
 MOVED_DEG = 0.05  # a joint moving more than this (5x the readout's 0.01 deg) counts as moved
 RESET_TOL_DEG = 0.05  # after Reset the readout shows q0 to within this
 ARM_RGB = (170, 180, 200)  # app.server.app.ARM_COLOR, shaded by the lights
-MIN_ARM_PIXELS = 2000  # the arm at the default camera covers ~13 000 px of a 1280x800 view
-MIN_OBSTACLE_PIXELS = 30  # a 5 cm sphere at ~1.5 m covers a few hundred
+MIN_ARM_PIXELS = 2000  # measured: the arm covers 10 000-13 000 px of the 3-D view at 1280x720
+MIN_OBSTACLE_PIXELS = 30  # measured: the 5 cm sphere on the hand covers ~230 px
 
 
 @pytest.fixture(scope="module")
