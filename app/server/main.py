@@ -54,7 +54,10 @@ def main(argv: list[str] | None = None) -> int:
 
     app = serve(runner, host=args.host, port=args.port, verbose=args.verbose)
     shown = "127.0.0.1" if args.host in ("127.0.0.1", "localhost") else args.host
-    print(f"tsdob serve: open http://{shown}:{args.port} in a browser (Ctrl-C to stop)", flush=True)
+    port = app.server.get_port()  # viser moves on when the port is taken; say where it really is
+    if port != args.port:
+        print(f"tsdob serve: port {args.port} is in use, serving on {port} instead", flush=True)
+    print(f"tsdob serve: open http://{shown}:{port} in a browser (Ctrl-C to stop)", flush=True)
 
     def _terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt  # SIGTERM stops as Ctrl-C does: a recording is closed properly
