@@ -26,6 +26,8 @@ from app.scenario import OBSERVER_MODES, Controller, Obstacle, ScenarioError, lo
 
 PUBLISH_HZ = 30.0  # scene, status and plots go out at 30 Hz
 PLOT_POINTS = 250  # points per plotted series: the 8 s history decimated to ~30 Hz
+PLOT_EVERY = 3  # plots go out every 3rd frame (10 Hz): they are most of the bytes, and
+# software-rendered pages fell behind when all three were redrawn at 30 Hz
 FORCE_SCALE = 0.01  # m of arrow per N
 TRACE_THICKNESS_M = 0.003  # viser line thickness is in world units (m)
 SPRING_THICKNESS_M = 0.005
@@ -517,7 +519,9 @@ class App:
             if snap.version != self._last_version:
                 self._last_version = snap.version
                 self._scene(snap)
-                self._plots(snap)
+                self._show_series(len(snap.arms) > 1, self.joint_sel.value)
+                if self.frames % PLOT_EVERY == 0:
+                    self._plots(snap)
         self.frames += 1
 
     def _show_notice(self, msg: str) -> None:
@@ -623,15 +627,14 @@ class App:
             return
         step = max(1, len(t) // PLOT_POINTS)
         sl = slice(None, None, step)
-        t = t[sl]
-        dev = h["dev"][sl]
+        t = t[sl].astype(np.float32)
+        dev = h["dev"][sl].astype(np.float32)
         twin = len(s.arms) > 1
-        self._show_series(twin, self.joint_sel.value)
         self.plot_dev.data = (t, *(dev[:, i] for i in range(3)),
                               *(dev[:, i + 3 if twin else i] for i in range(3)))
-        q = h["q"][sl]
+        q = h["q"][sl].astype(np.float32)
         self.plot_q.data = (t, *(q[:, i] for i in range(7)))
-        f = h["f"][sl]
+        f = h["f"][sl].astype(np.float32)
         ax = "XYZ".index(self.force_axis.value)
         self.plot_f.data = (t, f[:, ax], f[:, 3 + ax], f[:, 6 + ax] if twin else f[:, ax])
 
