@@ -34,6 +34,10 @@ GRAVITY = 9.81  # m/s^2
 NV = 7
 OBSTACLE_RGBA = (0.85, 0.45, 0.2, 1.0)
 FLOOR_Z = 0.0  # m; dropped obstacles come to rest here
+# Drag on an obstacle's own spin: without it a dropped sphere rolls across the floor for
+# ever. (Rolling friction would do it too, but its contact torque is missing from the
+# contact points, so the ground-truth external force on the arm would be wrong.)
+OBSTACLE_ANGULAR_DAMPING = 0.5
 
 
 @dataclass(slots=True)
@@ -132,7 +136,8 @@ class Plant:
             vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=OBSTACLE_RGBA,
                                        physicsClientId=c)
         body = pb.createMultiBody(ob.mass, col, vis, basePosition=ob.position, physicsClientId=c)
-        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
+        pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=OBSTACLE_ANGULAR_DAMPING,
+                          physicsClientId=c)
         if ob.mass > 0:
             pb.resetBaseVelocity(body, ob.velocity, physicsClientId=c)
         self.obstacles[body] = ob
