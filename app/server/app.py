@@ -31,14 +31,14 @@ PLOT_EVERY = 3  # plots go out every 3rd frame (10 Hz): they are most of the byt
 FORCE_SCALE = 0.01  # m of arrow per N
 TRACE_THICKNESS_M = 0.003  # viser line thickness is in world units (m)
 SPRING_THICKNESS_M = 0.005
-DROP_HEIGHT = 0.5  # m above the hand where dropped obstacles appear
+DROP_HEIGHT = 0.5  # m above the forearm where dropped obstacles appear
 TWIN_OPACITY = 0.35
 MESHES = ASSETS / "arm7" / "meshes"
 LINKS = tuple(f"link{i}" for i in range(1, 8))
 ARM_COLOR = (170, 180, 200)
 TWIN_COLOR = (90, 160, 255)
-CAMERA_POSITION = (1.9, -0.7, 1.3)  # m: in front of the arm, a little above the shoulder
-CAMERA_LOOK_AT = (0.35, -0.15, 0.55)  # between the hand and where dropped obstacles land
+CAMERA_POSITION = (1.25, -0.95, 1.15)  # m: in front of the arm and to its right, above the hand
+CAMERA_LOOK_AT = (0.25, -0.12, 0.72)  # between the elbow and the hand
 Q_FREQS = np.logspace(-1, np.log10(0.5 / DT) - 0.01, 200)  # Hz, the |Q| plot's x axis
 
 # (label, lo, hi) of every ranged input: the GUI refuses anything outside.
@@ -399,10 +399,12 @@ class App:
         self.notice.visible = False
 
     def drop_obstacle(self) -> None:
-        """A sphere or box appears DROP_HEIGHT above the hand and falls onto the arm."""
+        """A sphere or box appears DROP_HEIGHT above the middle of the forearm (link 5) and
+        falls onto it, so the elbow is what it shoves."""
         if not (self._ok(self.ob_size) and self._ok(self.ob_mass)):
             return
-        x = self.runner.snapshot.arms[0].x
+        pos = self.runner.snapshot.arms[0].link_pos
+        x = 0.5 * (pos[4] + pos[5])  # between the forearm-roll joint and the wrist
         self.runner.submit("obstacle", obstacle=self._obstacle((x[0], x[1], x[2] + DROP_HEIGHT),
                                                                float(self.ob_mass.value)))
 

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.paths import SCENARIOS
 from app.runtime.loop import Runner
 from app.scenario import OBSERVER_MODES, Scenario, ScenarioError, load
 
@@ -17,13 +18,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="tsdob serve", description=__doc__)
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
-    p.add_argument("--scenario", type=Path, help="scenario TOML to start with (default: the paper's set-up)")
+    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
+                   help="scenario TOML to start with (default: scenarios/interactive.toml)")
     p.add_argument("--twin", choices=OBSERVER_MODES, help="add a see-through twin arm on this observer")
     p.add_argument("--record", type=Path, help="record the session to this .mcap file")
     p.add_argument("--verbose", action="store_true", help="viser's connection log")
     p.add_argument("--log-status", type=float, default=0.0, metavar="S",
                    help="print sim time, real-time factor, overruns and clients every S seconds")
     return p
+
+
+DEFAULT_SCENARIO = SCENARIOS / "interactive.toml"
 
 
 def _recorder(path: Path, scenario: Scenario) -> Any:
@@ -35,7 +40,7 @@ def _recorder(path: Path, scenario: Scenario) -> Any:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        scenario = load(args.scenario) if args.scenario else Scenario()
+        scenario = load(args.scenario)
     except ScenarioError as e:
         print(f"tsdob serve: {e}", file=sys.stderr)
         return 2
