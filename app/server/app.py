@@ -210,7 +210,7 @@ class App:
             self.push_duration = gui.add_number("Push duration (s)", initial_value=0.2, min=0.001,
                                                 max=5.0, step=0.01)
             self.push = gui.add_button("Push")
-            # a box by default: the plant gives obstacles no rolling resistance, so a sphere rolls away
+            # a box by default: it comes to rest on the forearm, where a sphere rolls off
             self.ob_shape = gui.add_dropdown("Obstacle shape", ("box", "sphere"), initial_value="box")
             self.ob_size = gui.add_number("Obstacle size (m)", initial_value=0.06, min=0.02, max=0.3,
                                           step=0.01)
