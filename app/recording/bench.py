@@ -3,13 +3,16 @@
 Simulates `SOURCE_S` s of a pushed, noisy arm (sensor noise, pushes, an observer switch),
 then records `--minutes` of it at 1 kHz through `Recorder.record_tick` (the source
 repeated, each repeat perturbed by 1e-12 relative so no two ticks are bit-identical and
-zstd cannot exploit the repetition), then times `load`. Prints figures; asserts nothing.
+zstd cannot exploit the repetition), then times `load` in fresh processes. Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -20,10 +23,10 @@ import numpy as np
 from app.runtime.sim import Simulation
 from app.scenario import Noise, Push, Scenario
 
-from .reader import load
 from .writer import Recorder
 
 SOURCE_S = 20.0  # s of real simulation that the synthetic recording repeats
+LOAD_REPEATS = 3  # loads timed, each in a fresh process; the median is printed
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,15 +68,25 @@ def main(argv: list[str] | None = None) -> int:
         rec.close()
         t_rec += time.perf_counter() - t1
         size = os.path.getsize(path)
-        t1, c1 = time.perf_counter(), time.process_time()
-        loaded = load(path)
-        t_load, c_load = time.perf_counter() - t1, time.process_time() - c1
-        assert loaded.n == n
+        # Load in a fresh process, as `tsdob replay` does: in this one, the garbage collector
+        # walking the source run's ~10^5 live objects inflated the figure 4-5x.
+        code = ("import sys, time; from app.recording.reader import load; "
+                "t, c = time.perf_counter(), time.process_time(); r = load(sys.argv[1]); "
+                "print(time.perf_counter() - t, time.process_time() - c, r.n)")
+        loads = []
+        for _ in range(LOAD_REPEATS):
+            res = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True,
+                                 check=True)
+            w, c, n_read = res.stdout.split()[-3:]
+            assert int(n_read) == n
+            loads.append((float(w), float(c)))
+        t_load = statistics.median(w for w, _ in loads)
+        c_load = statistics.median(c for _, c in loads)
     sim.close()
     print(f"{a.minutes:g} min at 1 kHz = {n} ticks: {size / 1e6:.1f} MB "
           f"({size / n:.1f} B/tick, limit 100 MB for 10 min)")
-    print(f"record_tick: {1e6 * t_rec / n:.1f} us/tick; load: {t_load:.2f} s wall, {c_load:.2f} s CPU "
-          f"(limit 2 s for 10 min)")
+    print(f"record_tick: {1e6 * t_rec / n:.1f} us/tick; load (fresh process, median of {LOAD_REPEATS}): "
+          f"{t_load:.2f} s wall, {c_load:.2f} s CPU (limit 2 s for 10 min)")
     return 0
 
 
