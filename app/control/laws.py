@@ -41,6 +41,7 @@ import math
 
 import numpy as np
 
+from app.kernels import regulation_torque
 from app.model import TaskTerms
 
 
@@ -58,19 +59,16 @@ class RegulationLaw:
         self.null_damping = float(null_damping)
         self.null_stiffness = float(null_stiffness)
         self.q_home = np.asarray(q_home, float).copy()
-        self._e = np.zeros(3)  # buffers (1 kHz)
-        self._bxd = np.zeros(3)
-        self._dv = np.zeros(7)
 
     def torque(self, t: TaskTerms, x_ref: np.ndarray, f_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(tau (7,), f (3,)) for the state in `t`, reference x_ref (3,) and f_hat_d (3,)."""
-        ku = np.multiply(self.K, np.subtract(x_ref, t.x, out=self._e), out=self._e)
-        u = np.subtract(ku, np.multiply(self.B, t.xd, out=self._bxd), out=self._e)
-        f = np.add(u, f_hat)
-        tau0 = np.subtract(t.g, np.multiply(self.null_damping, t.v, out=self._dv))
-        if self.null_stiffness:
-            tau0 = tau0 + self.null_stiffness * (self.q_home - t.q)
-        return _null_torque(t, f, tau0), f
+        """(tau (7,), f (3,)) for the state in `t`, reference x_ref (3,) and f_hat_d (3,);
+        new arrays, computed by one compiled kernel (app.kernels.regulation_torque)."""
+        tau = np.empty(7)
+        f = np.empty(3)
+        regulation_torque(self.K, self.B, np.asarray(x_ref, float), t.x, t.xd, np.asarray(f_hat, float),
+                          t.g, t.v, t.q, self.null_damping, self.null_stiffness, self.q_home,
+                          t.J, t.JMpinv, tau, f)
+        return tau, f
 
 
 class ReachingLaw:

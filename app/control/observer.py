@@ -1,4 +1,4 @@
-"""Task-space disturbance observers (Section IV, eq. 13-19), pure numpy.
+"""Task-space disturbance observers (Section IV, eq. 13-19); the per-tick update is compiled (app.kernels).
 
 The Q-filter of eq. (18), with tau_s = 1 / (2 pi f_c),
 
@@ -57,6 +57,7 @@ from typing import Literal
 import numpy as np
 from scipy import signal
 
+from app.kernels import dob_momentum, dob_step
 from app.model import TaskTerms
 
 NominalKind = Literal["lumped", "nonlinear"]
@@ -136,22 +137,12 @@ class TaskDOB:
         self._p = np.zeros(AXES)
         self._h = np.zeros(AXES)
         self._y = np.zeros(AXES)
-        # update() / momentum() buffers (1 kHz)
-        self._u = np.zeros(AXES)
-        self._uo = np.zeros((3, AXES))
-        self._m3 = np.zeros(AXES)
-        self._g3 = np.zeros(AXES)
 
     # ---------------------------------------------------------------- nominal model
     def momentum(self, t: TaskTerms, out_p: np.ndarray, out_h: np.ndarray) -> None:
         """p and h of the momentum form (module docstring) at the current state."""
-        if self.kind == "lumped":
-            np.multiply(self.lumped.mass, t.xd, out=out_p)
-            np.multiply(self.lumped.damping, t.xd, out=out_h)
-        else:
-            np.dot(t.Lambda, t.xd, out=out_p)
-            mu = t.mu_full if self.coriolis == "full" else np.dot(t.Gamma, t.xd, out=self._g3)
-            np.subtract(mu, np.dot(t.Lambda_dot, t.xd, out=self._m3), out=out_h)
+        dob_momentum(self.kind != "lumped", self.coriolis == "full", self.lumped.mass,
+                     self.lumped.damping, t.xd, t.Lambda, t.Lambda_dot, t.mu_full, t.Gamma, out_p, out_h)
 
     def nominal_force(self, t: TaskTerms, xdd: np.ndarray) -> np.ndarray:
         """R_N x for a given task acceleration (for tests and diagnostics)."""
@@ -168,16 +159,13 @@ class TaskDOB:
 
     def update(self, f: np.ndarray, t: TaskTerms) -> None:
         """Feed the commanded task force f (3,) applied from this tick, and the state."""
-        self.momentum(t, self._p, self._h)
         q = self.q
-        # x <- Ad x + B1 (f - h)^T - B2 p^T: the same arithmetic as written, with the
-        # outer products in a buffer; x is a new array each tick (callers may hold the old)
-        uo = self._uo
-        xn = np.dot(q.Ad, self.x)
-        np.multiply(q.B1[:, None], np.subtract(f, self._h, out=self._u)[None, :], out=uo)
-        xn += uo
-        np.multiply(q.B2[:, None], self._p[None, :], out=uo)
-        xn -= uo
+        # x <- Ad x + B1 (f - h)^T - B2 p^T, with p and h the momentum form at `t`, in one
+        # compiled kernel (app.kernels); x is a new array each tick (callers may hold the old)
+        xn = np.empty((3, AXES))
+        dob_step(self.kind != "lumped", self.coriolis == "full", self.lumped.mass, self.lumped.damping,
+                 t.xd, t.Lambda, t.Lambda_dot, t.mu_full, t.Gamma, q.Ad, q.B1, q.B2, self.x,
+                 np.asarray(f, float), self._p, self._h, xn)
         self.x = xn
 
     def reset(self, y: np.ndarray, t: TaskTerms) -> None:

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin  # pyright: ignore[reportMissingImports]  # compiled, under a cmeel prefix, no stubs
 
+from app.kernels import point_wrench_torque, task_terms
 from app.paths import ARM_URDF
 
 NV = 7  # joints
@@ -84,25 +85,6 @@ def inv3_spd(A: np.ndarray) -> np.ndarray:
     return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) * r
 
 
-def _inv3_spd_into(A: np.ndarray, out: np.ndarray) -> None:
-    """`inv3_spd(A)` written into `out` (3x3, C-contiguous), the same arithmetic, no temporaries."""
-    (a, b, c), (_, e, f), (_, _, i) = A.tolist()
-    c00 = e * i - f * f
-    c01 = c * f - b * i
-    c02 = b * f - c * e
-    det = a * c00 + b * c01 + c * c02
-    if not det > 0.0:
-        raise np.linalg.LinAlgError(f"task-space inertia is singular (det J M^-1 J^T = {det:.3g})")
-    r = 1.0 / det
-    c11 = a * i - c * c
-    c12 = b * c - a * f
-    c22 = a * e - b * b
-    c01 *= r
-    c02 *= r
-    c12 *= r
-    out.ravel()[:] = (c00 * r, c01, c02, c01, c11 * r, c12, c02, c12, c22 * r)
-
-
 # (r x w)_k = r_{k+1} w_{k+2} - r_{k+2} w_{k+1}: the indices into r and into the angular
 # rows (3..5) of a 6xN frame Jacobian, first product then second, for k = 0, 1, 2
 _CROSS_R = np.array([[1, 2, 0], [2, 0, 1]]).reshape(2, 3, 1)
@@ -121,25 +103,10 @@ class ArmModel:
         self.link_ids = tuple(model.getFrameId(n) for n in LINK_NAMES)
         self.terms = TaskTerms()
         # Hot-path state (update runs at 1 kHz): Pinocchio's Data arrays are fixed-size,
-        # so views of them stay valid, and every intermediate has a preallocated buffer.
-        # crba / computeMinverse fill the upper triangle; entry (i, j) of the symmetric
-        # matrix is entry max(i,j)*NV + min(i,j) of the transpose's flat (C-order) data
-        i, j = np.indices((NV, NV))
-        self._sym = (np.maximum(i, j) * NV + np.minimum(i, j)).ravel()
+        # so views of them stay valid; the algebra after Pinocchio is one compiled kernel
+        # (app.kernels.task_terms) writing into the TaskTerms arrays and this buffer
         self._x_ee = self.data.oMf[self.ee_id].translation  # a view into data.oMf
         self._Y = np.zeros((NV, 3))  # M^-1 J^T
-        self._A = np.zeros((3, 3))  # J M^-1 J^T
-        self._Cv = np.zeros(NV)
-        self._Jdv = np.zeros(3)
-        self._f3 = np.zeros(3)
-        self._MJ = np.zeros((NV, 3))
-        self._MJJd = np.zeros((NV, NV))
-        self._G = np.zeros((3, NV))
-        self._JdY = np.zeros((3, 3))
-        self._Md = np.zeros((NV, NV))
-        self._YMd = np.zeros((3, NV))
-        self._W = np.zeros((3, 3))
-        self._tau7 = np.zeros(NV)
         # point Jacobian buffers, and views of each link frame's world position
         self._link_x = tuple(self.data.oMf[i].translation for i in self.link_ids)
         self._r = np.zeros(3)
@@ -164,53 +131,28 @@ class ArmModel:
         exact mu_full), so the 1 kHz loop asks only for the one it uses.
         """
         m, d, t = self.model, self.data, self.terms
-        dot = np.dot
-        t.q[:] = q
-        t.v[:] = v
         if rates:
             pin.computeJointJacobiansTimeVariation(m, d, q, v)  # runs forwardKinematics too
         else:
             pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
-        J = t.J
-        J[:] = pin.getFrameJacobian(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
-        t.x[:] = self._x_ee
-        dot(J, v, out=t.xd)
-
-        pin.crba(m, d, q)  # upper triangle only: mirror it
-        t.M.ravel()[:] = d.M.T.ravel()[self._sym]
+        J6 = pin.getFrameJacobian(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+        pin.crba(m, d, q)  # upper triangle only: the kernel mirrors it
         pin.computeMinverse(m, d, q)  # upper triangle only
-        t.Minv.ravel()[:] = d.Minv.T.ravel()[self._sym]
-        t.g[:] = pin.computeGeneralizedGravity(m, d, q)
-
-        Y = self._Y
-        dot(t.Minv, J.T, out=Y)  # M^-1 J^T (7x3)
-        _inv3_spd_into(dot(J, Y, out=self._A), t.Lambda)
-        JM = t.JMpinv
-        dot(Y, t.Lambda, out=JM)
-        JMT = JM.T
-        dot(JMT, t.g, out=t.eta)
+        g = pin.computeGeneralizedGravity(m, d, q)
         if rates:
-            Jdot = t.Jdot
-            Jdot[:] = pin.getFrameJacobianTimeVariation(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)[:3]
-            C, L = t.C, t.Lambda
-            C[:] = pin.computeCoriolisMatrix(m, d, q, v)
-            if mu:
-                # mu_full = J_M+^T C v - Lambda J_dot v
-                np.subtract(dot(JMT, dot(C, v, out=self._Cv), out=self._f3),
-                            dot(L, dot(Jdot, v, out=self._Jdv), out=t.mu_full), out=t.mu_full)
-            if gamma:
-                # Gamma = J_M+^T (C - M J_M+ J_dot) J_M+
-                MJJd = dot(dot(t.M, JM, out=self._MJ), Jdot, out=self._MJJd)
-                np.subtract(C, MJJd, out=MJJd)
-                dot(dot(JMT, MJJd, out=self._G), JM, out=t.Gamma)
-            # A_dot = J_dot Y + Y^T J_dot^T - Y^T M_dot Y,  M_dot = C + C^T
-            JdY = dot(Jdot, Y, out=self._JdY)
-            W = dot(dot(Y.T, np.add(C, C.T, out=self._Md), out=self._YMd), Y, out=self._W)
-            # Lambda_dot = -Lambda A_dot Lambda = Lambda (-A_dot) Lambda; both negations are
-            # exact in IEEE arithmetic, so this is (-Lambda) A_dot Lambda to the last bit
-            nAdot = np.subtract(W, np.add(JdY, JdY.T, out=self._A), out=self._A)
-            dot(dot(L, nAdot, out=self._W), L, out=t.Lambda_dot)
+            Jd6 = pin.getFrameJacobianTimeVariation(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
+            C = pin.computeCoriolisMatrix(m, d, q, v)
+        else:
+            Jd6, C = J6, t.C  # not read
+        # the algebra of the module docstring, compiled (app.kernels): Y = M^-1 J^T,
+        # Lambda, J_M+, eta, and with rates J_dot, C, mu_full / Gamma, Lambda_dot
+        det = task_terms(np.asarray(q, float), np.asarray(v, float), self._x_ee, J6, d.M, d.Minv, g,
+                         Jd6, C, rates, gamma, mu, t.q, t.v, t.x, t.xd, t.J, t.M, t.Minv, t.g,
+                         self._Y, t.Lambda, t.JMpinv, t.eta, t.Jdot, t.C, t.mu_full, t.Gamma,
+                         t.Lambda_dot)
+        if not det > 0.0:
+            raise np.linalg.LinAlgError(f"task-space inertia is singular (det J M^-1 J^T = {det:.3g})")
         return t
 
     def null_projector_T(self) -> np.ndarray:
@@ -251,10 +193,10 @@ class ArmModel:
         m, d = self.model, self.data
         pin.computeJointJacobians(m, d, q)
         pin.updateFramePlacements(m, d)
-        buf = self._tau7
         for link, point, force in wrenches:
-            np.dot(self._point_jacobian_now(link, point).T, force, out=buf)
-            out -= buf
+            fid = self.link_ids[link - 1]
+            J6 = pin.getFrameJacobian(m, d, fid, pin.LOCAL_WORLD_ALIGNED)
+            point_wrench_torque(J6, self._link_x[link - 1], point, force, out)
         return out
 
     def _point_jacobian_now(self, link: int, point_world: np.ndarray) -> np.ndarray:

@@ -212,12 +212,22 @@ class Plant:
         c = self.client
         li = self.link_index[p.link]
         state = pb.getLinkState(self.robot, li, computeForwardKinematics=True, physicsClientId=c)
-        pos, orn = np.array(state[4]), state[5]  # URDF link frame in world
-        R = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        point_world = pos + R @ p.point
-        pb.applyExternalForce(self.robot, li, p.force.tolist(), point_world.tolist(),
-                              pb.WORLD_FRAME, physicsClientId=c)
-        self.wrenches.append((p.link, point_world, p.force.copy()))
+        (px, py, pz), (x, y, z, w) = state[4], state[5]  # URDF link frame in world, xyzw
+        # point_world = pos + R(quat) point, per component in Python floats (a handful of
+        # numpy calls on 3-vectors cost more than the arithmetic); R as Bullet's
+        # btMatrix3x3::setRotation builds it from a (unit) quaternion
+        s2 = 2.0 / (x * x + y * y + z * z + w * w)
+        xs, ys, zs = x * s2, y * s2, z * s2
+        wx, wy, wz = w * xs, w * ys, w * zs
+        xx, xy, xz = x * xs, x * ys, x * zs
+        yy, yz, zz = y * ys, y * zs, z * zs
+        a, b, cc = p.point.tolist()
+        point_world = [px + (1.0 - (yy + zz)) * a + (xy - wz) * b + (xz + wy) * cc,
+                       py + (xy + wz) * a + (1.0 - (xx + zz)) * b + (yz - wx) * cc,
+                       pz + (xz - wy) * a + (yz + wx) * b + (1.0 - (xx + yy)) * cc]
+        pb.applyExternalForce(self.robot, li, p.force.tolist(), point_world, pb.WORLD_FRAME,
+                              physicsClientId=c)
+        self.wrenches.append((p.link, np.array(point_world), p.force.copy()))
 
     def _read_contacts(self) -> None:
         """Append the contact forces on the arm in the step just taken to `wrenches`."""

@@ -13,6 +13,7 @@ import numpy as np
 
 from app.control.laws import ReachingLaw, RegulationLaw
 from app.control.observer import LumpedParams, TaskDOB
+from app.kernels import max_abs
 from app.model import NV, ArmModel, TaskTerms
 from app.plant import DT, Plant
 from app.scenario import Controller, Friction, Lumped, Noise, ObserverMode, Obstacle, Scenario
@@ -65,7 +66,6 @@ class Simulation:
         self.tick_count = 0
         self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
         self._events: list[tuple[int, int, object]] = []
-        self._vabs = np.zeros(NV)  # tick() buffers
         # true q at the start of the step: the wrenches act there (push points and contact
         # points are computed before Bullet integrates), so tau_e's Jacobians are taken there
         self._q_step = np.zeros(NV)
@@ -193,8 +193,8 @@ class Simulation:
             o.x_ref[:] = self.x_ref
         o.f_hat[:] = f_hat
         o.eta[:] = t.eta
-        # the sum is finite when every entry is (cheaper); only if not, look closer
-        if not math.isfinite(tau.sum()) and not np.isfinite(tau).all():
+        # max |tau_i| is finite exactly when every entry is (one compiled call)
+        if not math.isfinite(max_abs(tau)):
             raise SimulationUnstable(self.tick_count, "the commanded torque is not finite")
         if self.mode != "off":
             self.dob.update(f, t)
@@ -211,7 +211,7 @@ class Simulation:
         elif self.tau_ext.any():
             self.tau_ext[:] = 0.0
             o.f_ext[:] = 0.0
-        vmax = float(np.abs(plant.v, out=self._vabs).max())
+        vmax = max_abs(plant.v)
         if not math.isfinite(vmax) or vmax > MAX_JOINT_SPEED:
             raise SimulationUnstable(self.tick_count, f"joint speed {vmax:.3g} rad/s exceeds "
                                                       f"{MAX_JOINT_SPEED:g} rad/s")

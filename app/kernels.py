@@ -1,0 +1,271 @@
+"""Compiled small-matrix kernels for the 1 kHz loop (numba, `cache=True`, no fastmath).
+
+At 3x7 and 7x7 a numpy call costs about a microsecond of dispatch whatever it computes,
+and one tick of the task-space algebra is some sixty of them. These functions do the
+same algebra in explicit loops, compiled once (the machine code is cached on disk beside
+this module, so later processes load it instead of compiling) and called once per stage:
+
+- `task_terms`: everything `ArmModel.update` derives from Pinocchio's outputs (the
+  equations are in app.model's docstring);
+- `dob_momentum`, `dob_step`: the momentum form and the filter update of app.control.observer;
+- `regulation_torque`: the PD + null-space law of app.control.laws (eq. 12-13);
+- `point_wrench_torque`: -J_p^T F of one wrench (app.model.ArmModel.external_torque).
+
+The arithmetic is IEEE double without reassociation (no fastmath), so results are the
+same run to run; they are not bit-identical to the numpy versions (summation order differs).
+All output arrays are preallocated by the caller and written in place.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit  # pyright: ignore[reportUnknownVariableType]
+
+NV = 7
+
+
+@njit(cache=True)
+def task_terms(q_in: np.ndarray, v_in: np.ndarray, x_in: np.ndarray, J6: np.ndarray,
+               M_up: np.ndarray, Minv_up: np.ndarray, g_in: np.ndarray, Jd6: np.ndarray,
+               C_in: np.ndarray, rates: bool, gamma: bool, mu: bool,
+               q: np.ndarray, v: np.ndarray, x: np.ndarray, xd: np.ndarray, J: np.ndarray,
+               M: np.ndarray, Minv: np.ndarray, g: np.ndarray, Y: np.ndarray, Lam: np.ndarray,
+               JM: np.ndarray, eta: np.ndarray, Jdot: np.ndarray, C: np.ndarray,
+               mu_full: np.ndarray, Gamma: np.ndarray, Lambda_dot: np.ndarray) -> float:
+    """The task-space terms from Pinocchio's raw outputs, into the TaskTerms arrays.
+
+    `M_up`, `Minv_up`: crba / computeMinverse results (upper triangle valid, mirrored here);
+    `J6`, `Jd6`: 6x7 frame Jacobian and its time variation (rows 0-2 used); `Jd6` and
+    `C_in` are read only when `rates`. Returns det(J M^-1 J^T); when it is not > 0 the
+    outputs after Minv are not valid (the caller raises).
+    """
+    n = q.shape[0]
+    for i in range(n):
+        q[i] = q_in[i]
+        v[i] = v_in[i]
+        g[i] = g_in[i]
+        for j in range(i, n):
+            M[i, j] = M_up[i, j]
+            M[j, i] = M_up[i, j]
+            Minv[i, j] = Minv_up[i, j]
+            Minv[j, i] = Minv_up[i, j]
+    for r in range(3):
+        x[r] = x_in[r]
+        s = 0.0
+        for j in range(n):
+            J[r, j] = J6[r, j]
+            s += J6[r, j] * v_in[j]
+        xd[r] = s
+    # Y = M^-1 J^T (7x3)
+    for i in range(n):
+        for r in range(3):
+            s = 0.0
+            for k in range(n):
+                s += Minv[i, k] * J[r, k]
+            Y[i, r] = s
+    # A = J Y (symmetric): its upper triangle, inverted by the adjugate
+    a = 0.0
+    b = 0.0
+    c = 0.0
+    e = 0.0
+    f = 0.0
+    ii = 0.0
+    for k in range(n):
+        a += J[0, k] * Y[k, 0]
+        b += J[0, k] * Y[k, 1]
+        c += J[0, k] * Y[k, 2]
+        e += J[1, k] * Y[k, 1]
+        f += J[1, k] * Y[k, 2]
+        ii += J[2, k] * Y[k, 2]
+    c00 = e * ii - f * f
+    c01 = c * f - b * ii
+    c02 = b * f - c * e
+    det = a * c00 + b * c01 + c * c02
+    if not det > 0.0:
+        return det
+    rd = 1.0 / det
+    c11 = a * ii - c * c
+    c12 = b * c - a * f
+    c22 = a * e - b * b
+    Lam[0, 0] = c00 * rd
+    Lam[0, 1] = c01 * rd
+    Lam[0, 2] = c02 * rd
+    Lam[1, 0] = c01 * rd
+    Lam[1, 1] = c11 * rd
+    Lam[1, 2] = c12 * rd
+    Lam[2, 0] = c02 * rd
+    Lam[2, 1] = c12 * rd
+    Lam[2, 2] = c22 * rd
+    # J_M+ = Y Lambda (7x3), eta = J_M+^T g
+    for i in range(n):
+        for r in range(3):
+            JM[i, r] = Y[i, 0] * Lam[0, r] + Y[i, 1] * Lam[1, r] + Y[i, 2] * Lam[2, r]
+    for r in range(3):
+        s = 0.0
+        for k in range(n):
+            s += JM[k, r] * g_in[k]
+        eta[r] = s
+    if not rates:
+        return det
+    for r in range(3):
+        for j in range(n):
+            Jdot[r, j] = Jd6[r, j]
+    for i in range(n):
+        for j in range(n):
+            C[i, j] = C_in[i, j]
+    Jdv = np.empty(3)
+    for r in range(3):
+        s = 0.0
+        for k in range(n):
+            s += Jdot[r, k] * v_in[k]
+        Jdv[r] = s
+    if mu:
+        # mu_full = J_M+^T C v - Lambda J_dot v
+        Cv = np.empty(n)
+        for i in range(n):
+            s = 0.0
+            for k in range(n):
+                s += C[i, k] * v_in[k]
+            Cv[i] = s
+        for r in range(3):
+            s = 0.0
+            for k in range(n):
+                s += JM[k, r] * Cv[k]
+            mu_full[r] = s - (Lam[r, 0] * Jdv[0] + Lam[r, 1] * Jdv[1] + Lam[r, 2] * Jdv[2])
+    if gamma:
+        # Gamma = J_M+^T (C - M J_M+ J_dot) J_M+, as eq. (7) prints it
+        MJ = np.empty((n, 3))
+        for i in range(n):
+            for r in range(3):
+                s = 0.0
+                for k in range(n):
+                    s += M[i, k] * JM[k, r]
+                MJ[i, r] = s
+        CJ = np.empty((n, 3))
+        for i in range(n):
+            for r in range(3):
+                s = 0.0
+                for k in range(n):
+                    s += (C[i, k] - (MJ[i, 0] * Jdot[0, k] + MJ[i, 1] * Jdot[1, k]
+                                     + MJ[i, 2] * Jdot[2, k])) * JM[k, r]
+                CJ[i, r] = s
+        for r in range(3):
+            for c_ in range(3):
+                s = 0.0
+                for k in range(n):
+                    s += JM[k, r] * CJ[k, c_]
+                Gamma[r, c_] = s
+    # A_dot = J_dot Y + Y^T J_dot^T - Y^T (C + C^T) Y;  Lambda_dot = Lambda (-A_dot) Lambda
+    CY = np.empty((n, 3))
+    for i in range(n):
+        for r in range(3):
+            s = 0.0
+            for k in range(n):
+                s += (C[i, k] + C[k, i]) * Y[k, r]
+            CY[i, r] = s
+    nA = np.empty((3, 3))
+    for r in range(3):
+        for c_ in range(3):
+            w = 0.0
+            jy = 0.0
+            jyt = 0.0
+            for k in range(n):
+                w += Y[k, r] * CY[k, c_]
+                jy += Jdot[r, k] * Y[k, c_]
+                jyt += Jdot[c_, k] * Y[k, r]
+            nA[r, c_] = w - (jy + jyt)
+    LA = np.empty((3, 3))
+    for r in range(3):
+        for c_ in range(3):
+            LA[r, c_] = Lam[r, 0] * nA[0, c_] + Lam[r, 1] * nA[1, c_] + Lam[r, 2] * nA[2, c_]
+    for r in range(3):
+        for c_ in range(3):
+            Lambda_dot[r, c_] = LA[r, 0] * Lam[0, c_] + LA[r, 1] * Lam[1, c_] + LA[r, 2] * Lam[2, c_]
+    return det
+
+
+@njit(cache=True)
+def dob_momentum(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndarray, xd: np.ndarray,
+                 Lam: np.ndarray, Lam_dot: np.ndarray, mu_full: np.ndarray, Gamma: np.ndarray,
+                 p: np.ndarray, h: np.ndarray) -> None:
+    """p and h of the momentum form: lumped p = M_s' x_dot, h = B_s' x_dot; nonlinear
+    p = Lambda x_dot, h = mu - Lambda_dot x_dot (mu = mu_full, or Gamma x_dot if not `full`)."""
+    for r in range(3):
+        if nonlinear:
+            p[r] = Lam[r, 0] * xd[0] + Lam[r, 1] * xd[1] + Lam[r, 2] * xd[2]
+            m = mu_full[r] if full else Gamma[r, 0] * xd[0] + Gamma[r, 1] * xd[1] + Gamma[r, 2] * xd[2]
+            h[r] = m - (Lam_dot[r, 0] * xd[0] + Lam_dot[r, 1] * xd[1] + Lam_dot[r, 2] * xd[2])
+        else:
+            p[r] = mass[r] * xd[r]
+            h[r] = damping[r] * xd[r]
+
+
+@njit(cache=True)
+def dob_step(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndarray, xd: np.ndarray,
+             Lam: np.ndarray, Lam_dot: np.ndarray, mu_full: np.ndarray, Gamma: np.ndarray,
+             Ad: np.ndarray, B1: np.ndarray, B2: np.ndarray, x: np.ndarray, f: np.ndarray,
+             p: np.ndarray, h: np.ndarray, xn: np.ndarray) -> None:
+    """xn = Ad x + B1 (f - h)^T - B2 p^T with p, h the momentum form at this state."""
+    dob_momentum(nonlinear, full, mass, damping, xd, Lam, Lam_dot, mu_full, Gamma, p, h)
+    for i in range(3):
+        for ax in range(3):
+            s = Ad[i, 0] * x[0, ax] + Ad[i, 1] * x[1, ax] + Ad[i, 2] * x[2, ax]
+            xn[i, ax] = s + B1[i] * (f[ax] - h[ax]) - B2[i] * p[ax]
+
+
+@njit(cache=True)
+def regulation_torque(K: np.ndarray, B: np.ndarray, x_ref: np.ndarray, x: np.ndarray, xd: np.ndarray,
+                      f_hat: np.ndarray, g: np.ndarray, v: np.ndarray, q: np.ndarray,
+                      null_damping: float, null_stiffness: float, q_home: np.ndarray,
+                      J: np.ndarray, JM: np.ndarray, tau: np.ndarray, f: np.ndarray) -> None:
+    """f = K (x_ref - x) - B x_dot + f_hat; tau = J^T f + N^T tau0 with
+    tau0 = g - D_n v + K_n (q_home - q), N^T tau0 = tau0 - J^T J_M+^T tau0 (eq. 12-13)."""
+    n = tau.shape[0]
+    for r in range(3):
+        f[r] = K[r] * (x_ref[r] - x[r]) - B[r] * xd[r] + f_hat[r]
+    tau0 = np.empty(n)
+    for i in range(n):
+        t0 = g[i] - null_damping * v[i]
+        if null_stiffness != 0.0:
+            t0 += null_stiffness * (q_home[i] - q[i])
+        tau0[i] = t0
+    w = np.empty(3)
+    for r in range(3):
+        s = 0.0
+        for k in range(n):
+            s += JM[k, r] * tau0[k]
+        w[r] = f[r] - s
+    for i in range(n):
+        tau[i] = tau0[i] + (J[0, i] * w[0] + J[1, i] * w[1] + J[2, i] * w[2])
+
+
+@njit(cache=True)
+def point_wrench_torque(J6: np.ndarray, origin: np.ndarray, point: np.ndarray, force: np.ndarray,
+                        out: np.ndarray) -> None:
+    """out -= J_p^T F, J_p = J_v - [r]x J_w the Jacobian of `point` (world) on a frame at
+    `origin` with the 6xN frame Jacobian J6 (linear rows 0-2, angular 3-5, world axes)."""
+    r0 = point[0] - origin[0]
+    r1 = point[1] - origin[1]
+    r2 = point[2] - origin[2]
+    for j in range(out.shape[0]):
+        w0 = J6[3, j]
+        w1 = J6[4, j]
+        w2 = J6[5, j]
+        # v_point = v_origin + w x r = J_v - r x J_w
+        p0 = J6[0, j] - (r1 * w2 - r2 * w1)
+        p1 = J6[1, j] - (r2 * w0 - r0 * w2)
+        p2 = J6[2, j] - (r0 * w1 - r1 * w0)
+        out[j] -= p0 * force[0] + p1 * force[1] + p2 * force[2]
+
+
+@njit(cache=True)
+def max_abs(a: np.ndarray) -> float:
+    """max |a_i| of a 1-D array; NaN if any entry is NaN (inf if any is infinite)."""
+    m = 0.0
+    for i in range(a.shape[0]):
+        x = abs(a[i])
+        if x != x:
+            return x
+        if x > m:
+            m = x
+    return m
