@@ -9,11 +9,15 @@ this module, so later processes load it instead of compiling) and called once pe
   equations are in app.model's docstring);
 - `dob_momentum`, `dob_step`: the momentum form and the filter update of app.control.observer;
 - `regulation_torque`: the PD + null-space law of app.control.laws (eq. 12-13);
-- `point_wrench_torque`: -J_p^T F of one wrench (app.model.ArmModel.external_torque).
+- `point_wrench_torque`: -J_p^T F of one wrench (app.model.ArmModel.external_torque);
+- `actuator_torque`: the plant's torque limit and viscous friction (app.plant.Plant.step);
+- `max_abs`: the runtime's finiteness and joint-speed checks (app.runtime.sim).
 
 The arithmetic is IEEE double without reassociation (no fastmath), so results are the
 same run to run; they are not bit-identical to the numpy versions (summation order differs).
 All output arrays are preallocated by the caller and written in place.
+The first call in a process without a cache compiles (about 3-4 s for all of them on a
+2-core machine); with the on-disk cache a process loads them in about 0.1 s.
 """
 
 from __future__ import annotations
@@ -269,3 +273,54 @@ def max_abs(a: np.ndarray) -> float:
         if x > m:
             m = x
     return m
+
+
+@njit(cache=True)
+def actuator_torque(tau: np.ndarray, limit: float, viscous_coef: float, v: np.ndarray,
+                    tau_applied: np.ndarray, viscous: np.ndarray, total: np.ndarray) -> None:
+    """tau_applied = tau clipped to +-limit (no clipping if limit <= 0; NaN passes through),
+    viscous = -b v, total = tau_applied + viscous: the plant's per-step joint torque."""
+    for i in range(tau.shape[0]):
+        x = tau[i]
+        if limit > 0.0:
+            if x > limit:
+                x = limit
+            elif x < -limit:
+                x = -limit
+        tau_applied[i] = x
+        viscous[i] = -viscous_coef * v[i]
+        total[i] = x + viscous[i]
+
+
+@njit(cache=True)
+def reaching_torque(C: np.ndarray, f_mus: np.ndarray, k: float, a: np.ndarray, y: np.ndarray,
+                    target: np.ndarray, dx0: float, x: np.ndarray, v: np.ndarray, g: np.ndarray,
+                    J: np.ndarray, JM: np.ndarray, f_hat: np.ndarray, y_new: np.ndarray,
+                    tau: np.ndarray, f: np.ndarray) -> float:
+    """One step of the reaching law (eq. 21-25, app.control.laws): returns phi, writes the
+    muscle-filter state y_new = a y + (1 - a) [K_V v + k F_mus J^T dx], the torque
+    tau = J^T f_hat + N^T g - y_new, and f = J_M+^T tau."""
+    n = tau.shape[0]
+    d0 = x[0] - target[0]
+    d1 = x[1] - target[1]
+    d2 = x[2] - target[2]
+    r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    phi = min(max(np.pi * (dx0 - r) / (2.0 * dx0), 0.0), 0.5 * np.pi)
+    s = np.sin(phi)
+    c = np.cos(phi)
+    w = np.empty(3)
+    for rr in range(3):
+        acc = 0.0
+        for i in range(n):
+            acc += JM[i, rr] * g[i]
+        w[rr] = f_hat[rr] - acc
+    for i in range(n):
+        cmd = C[i] * s * v[i] + k * f_mus[i] * c * (J[0, i] * d0 + J[1, i] * d1 + J[2, i] * d2)
+        y_new[i] = a[i] * y[i] + (1.0 - a[i]) * cmd
+        tau[i] = g[i] + (J[0, i] * w[0] + J[1, i] * w[1] + J[2, i] * w[2]) - y_new[i]
+    for rr in range(3):
+        acc = 0.0
+        for i in range(n):
+            acc += JM[i, rr] * tau[i]
+        f[rr] = acc
+    return phi

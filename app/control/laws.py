@@ -37,18 +37,10 @@ and starts at zero: the muscles are relaxed when the reach begins.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from app.kernels import regulation_torque
+from app.kernels import reaching_torque, regulation_torque
 from app.model import TaskTerms
-
-
-def _null_torque(t: TaskTerms, f: np.ndarray, tau0: np.ndarray) -> np.ndarray:
-    """J^T f + N^T tau0, without forming the 7x7 projector (a new array)."""
-    w = np.subtract(f, np.dot(t.JMpinv.T, tau0))
-    return np.add(tau0, np.dot(t.J.T, w))
 
 
 class RegulationLaw:
@@ -89,11 +81,13 @@ class ReachingLaw:
         self.phi = 0.0
 
     def torque(self, t: TaskTerms, f_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        dx = t.x - self.target
-        r = math.sqrt(float(dx @ dx))
-        phi = min(max(math.pi * (self.dx0 - r) / (2.0 * self.dx0), 0.0), 0.5 * math.pi)
-        self.phi = phi
-        cmd = self.C * math.sin(phi) * t.v + self.k * self.f * math.cos(phi) * (t.J.T @ dx)
-        self.y = self.a * self.y + (1.0 - self.a) * cmd
-        tau = _null_torque(t, f_hat, t.g) - self.y
-        return tau, t.JMpinv.T @ tau
+        """(tau (7,), f = J_M+^T tau (3,)) for the state in `t` and f_hat_d (3,); new arrays,
+        computed by one compiled kernel (app.kernels.reaching_torque). Advances the muscle
+        filter `y` (a new array each call) and sets `phi`."""
+        y = np.empty(7)
+        tau = np.empty(7)
+        f = np.empty(3)
+        self.phi = reaching_torque(self.C, self.f, self.k, self.a, self.y, self.target, self.dx0,
+                                   t.x, t.v, t.g, t.J, t.JMpinv, np.asarray(f_hat, float), y, tau, f)
+        self.y = y
+        return tau, f

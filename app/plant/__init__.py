@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from app.kernels import actuator_torque
 from app.paths import ARM_URDF
 from app.scenario import Friction, Noise, Obstacle
 
@@ -186,12 +187,10 @@ class Plant:
     def step(self, tau: np.ndarray) -> None:
         """Apply actuator torque `tau` (7,) for one period and advance the world."""
         c = self.client
-        if self.torque_limit > 0.0:
-            np.clip(tau, -self.torque_limit, self.torque_limit, out=self.tau_applied)
-        else:
-            self.tau_applied[:] = tau
-        viscous = np.multiply(-self.friction.viscous, self._v, out=self._viscous)
-        total = np.add(self.tau_applied, viscous, out=self._total)
+        # tau_applied = tau within the torque limit (if any), total = tau_applied - b v
+        viscous, total = self._viscous, self._total
+        actuator_torque(np.asarray(tau, float), float(self.torque_limit), float(self.friction.viscous),
+                        self._v, self.tau_applied, viscous, total)
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
                                      forces=total.tolist(), physicsClientId=c)
         self.wrenches.clear()

@@ -1,0 +1,84 @@
+"""The compiled kernels (app.kernels) against the equations written out in numpy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from helpers import assert_close
+
+from app.control.laws import ReachingLaw, RegulationLaw
+from app.kernels import max_abs
+from app.model import NV, ArmModel
+
+
+@pytest.fixture(scope="module")
+def model() -> ArmModel:
+    return ArmModel.from_urdf()
+
+
+def test_regulation_torque_is_eq13_with_the_explicit_projector(model: ArmModel) -> None:
+    """tau = J^T f + N^T tau0, N^T = I - J^T J_M+^T (eq. 12), null stiffness included."""
+    rng = np.random.default_rng(11)
+    q_home = rng.uniform(-1.0, 1.0, NV)
+    law = RegulationLaw(K=np.array([300.0, 200.0, 100.0]), B=np.array([20.0, 15.0, 10.0]),
+                        null_damping=1.5, null_stiffness=2.0, q_home=q_home)
+    for _ in range(5):
+        t = model.update(rng.uniform(-1.5, 1.5, NV), rng.normal(0.0, 1.0, NV))
+        x_ref, f_hat = t.x + rng.normal(0.0, 0.05, 3), rng.normal(0.0, 5.0, 3)
+        tau, f = law.torque(t, x_ref, f_hat)
+        f_want = law.K * (x_ref - t.x) - law.B * t.xd + f_hat
+        tau0 = t.g - 1.5 * t.v + 2.0 * (q_home - t.q)
+        assert_close(f, f_want, atol=1e-12)
+        assert_close(tau, t.J.T @ f_want + model.null_projector_T() @ tau0, atol=1e-9)
+        assert_close(t.JMpinv.T @ tau, f_want, atol=1e-9)  # J_M+^T N^T = 0
+
+
+def test_external_torque_is_the_sum_of_point_jacobian_products(model: ArmModel) -> None:
+    rng = np.random.default_rng(12)
+    q = rng.uniform(-1.5, 1.5, NV)
+    wrenches = [(int(link), rng.normal(0.0, 0.3, 3), rng.normal(0.0, 10.0, 3)) for link in (2, 4, 7, 7)]
+    got = model.external_torque(q, wrenches, np.full(NV, np.nan))
+    want = -sum(model.point_jacobian(q, link, p).T @ f for link, p, f in wrenches)
+    assert_close(got, np.asarray(want), atol=1e-12)
+    assert (model.external_torque(q, [], np.ones(NV)) == 0.0).all()
+
+
+def test_max_abs_propagates_nan_and_inf() -> None:
+    assert max_abs(np.array([1.0, -3.0, 2.0])) == 3.0
+    assert max_abs(np.zeros(0)) == 0.0
+    for bad in (np.nan, np.inf, -np.inf):
+        for pos in range(3):
+            a = np.array([1.0, -3.0, 2.0])
+            a[pos] = bad
+            got = max_abs(a)
+            assert math.isnan(got) if math.isnan(bad) else got == math.inf
+
+
+def test_reaching_torque_is_eq21_to_25(model: ArmModel) -> None:
+    """phi, the muscle filter and tau = J^T f_hat + N^T g - y written out in numpy."""
+    rng = np.random.default_rng(13)
+    dt, tau_m = 1e-3, np.linspace(0.02, 0.1, NV)
+    C, f_mus, k = rng.uniform(0.5, 5.0, NV), rng.uniform(1.0, 10.0, NV), 2.0
+    law = ReachingLaw(C=C, f=f_mus, k=k, tau=tau_m, dt=dt)
+    q = rng.uniform(-1.0, 1.0, NV)
+    x0 = model.update(q, np.zeros(NV)).x.copy()
+    target = x0  # the reach starts 0.3 m away and the hand moves about the target
+    law.start(x0 + np.array([0.0, 0.3, 0.0]), target)
+    a, y = np.exp(-dt / tau_m), np.zeros(NV)
+    phis = []
+    for _ in range(30):
+        t = model.update(q + rng.normal(0.0, 0.1, NV), rng.normal(0.0, 1.0, NV))
+        f_hat = rng.normal(0.0, 3.0, 3)
+        tau, f = law.torque(t, f_hat)
+        dx = t.x - target
+        phi = float(np.clip(np.pi * (0.3 - np.linalg.norm(dx)) / 0.6, 0.0, np.pi / 2))
+        y = a * y + (1 - a) * (C * np.sin(phi) * t.v + k * f_mus * np.cos(phi) * (t.J.T @ dx))
+        want = t.J.T @ f_hat + model.null_projector_T() @ t.g - y
+        assert law.phi == pytest.approx(phi, abs=1e-12)
+        assert_close(law.y, y, atol=1e-9)
+        assert_close(tau, want, atol=1e-9)
+        assert_close(f, t.JMpinv.T @ tau, atol=1e-12)
+        phis.append(phi)
+    assert 0.0 < min(phis) < max(phis) < np.pi / 2  # the sin/cos blend, not a clipped end
