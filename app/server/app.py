@@ -629,14 +629,14 @@ class App:
             return
         step = max(1, len(t) // PLOT_POINTS)
         sl = slice(None, None, step)
-        t = t[sl].astype(np.float32)
-        dev = h["dev"][sl].astype(np.float32)
+        t = t[sl]
+        dev = h["dev"][sl]
         twin = len(s.arms) > 1
         self.plot_dev.data = (t, *(dev[:, i] for i in range(3)),
                               *(dev[:, i + 3 if twin else i] for i in range(3)))
-        q = h["q"][sl].astype(np.float32)
+        q = h["q"][sl]
         self.plot_q.data = (t, *(q[:, i] for i in range(7)))
-        f = h["f"][sl].astype(np.float32)
+        f = h["f"][sl]
         ax = "XYZ".index(self.force_axis.value)
         self.plot_f.data = (t, f[:, ax], f[:, 3 + ax], f[:, 6 + ax] if twin else f[:, ax])
 
