@@ -24,9 +24,9 @@ from app.plant import DT
 from app.runtime.loop import RealTimeThread, Runner, Snapshot
 from app.scenario import OBSERVER_MODES, Controller, Obstacle, ScenarioError, load
 
-PUBLISH_HZ = 30.0  # scene, status and plots go out at 30 Hz
+PUBLISH_HZ = 45.0  # scene and status go out at 45 Hz (plots every PLOT_EVERY-th frame)
 PLOT_POINTS = 250  # points per plotted series: the 8 s history decimated to ~30 Hz
-PLOT_EVERY = 3  # plots go out every 3rd frame (10 Hz): they are most of the bytes, and
+PLOT_EVERY = 3  # plots go out every 3rd frame (15 Hz): they are most of the bytes, and
 # software-rendered pages fell behind when all three were redrawn at 30 Hz
 FORCE_SCALE = 0.01  # m of arrow per N
 TRACE_THICKNESS_M = 0.003  # viser line thickness is in world units (m)
