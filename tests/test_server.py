@@ -10,11 +10,13 @@ and vanish mid-drag.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 import time
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -234,20 +236,26 @@ def _drag_message(phase: str, point: np.ndarray, cursor: np.ndarray) -> bytes:
     return msgspec.msgpack.encode(m.as_serializable_dict())
 
 
+@contextlib.asynccontextmanager
+async def _browser_like_client(app: App) -> AsyncIterator[Any]:
+    """A raw websocket client that viser counts as connected: it reports a camera, as a browser does."""
+    url = f"ws://127.0.0.1:{app.port}"  # type: ignore[attr-defined]
+    async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+                                  max_size=None) as ws:
+        cam = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, 0.0, 1.0), fov=1.0,
+                                  near=0.01, far=100.0, image_height=600, image_width=800,
+                                  look_at=(0.0, 0.0, 1.0), up_direction=(0.0, 0.0, 1.0))
+        await ws.send(msgspec.msgpack.encode(cam.as_serializable_dict()))
+        yield ws
+
+
 def test_client_disconnect_mid_drag_releases_the_force(app: App) -> None:
     run(app, 0.05)
     grab = app.runner.snapshot.arms[0].link_pos[ELBOW - 1]
     cursor = grab + np.array([0.0, 0.1, 0.0])
 
     async def drag_and_vanish() -> None:
-        url = f"ws://127.0.0.1:{app.port}"  # type: ignore[attr-defined]
-        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
-                                      max_size=None) as ws:
-            # viser counts a client as connected once it reports its camera, as a browser does
-            cam = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, 0.0, 1.0), fov=1.0,
-                                      near=0.01, far=100.0, image_height=600, image_width=800,
-                                      look_at=(0.0, 0.0, 1.0), up_direction=(0.0, 0.0, 1.0))
-            await ws.send(msgspec.msgpack.encode(cam.as_serializable_dict()))
+        async with _browser_like_client(app) as ws:
             await ws.send(_drag_message("start", grab, cursor))
             await ws.send(_drag_message("update", grab, cursor))
             t0 = time.monotonic()
@@ -327,13 +335,8 @@ def test_reaching_mode_and_dragging_the_target_gizmo_restarts_the_reach(app: App
     new_target = (0.45, -0.30, 0.95)
 
     async def drag_gizmo() -> None:
-        url = f"ws://127.0.0.1:{app.port}"  # type: ignore[attr-defined]
-        async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
-                                      max_size=None) as ws:
-            cam = ViewerCameraMessage(wxyz=(1.0, 0.0, 0.0, 0.0), position=(2.0, 0.0, 1.0), fov=1.0,
-                                      near=0.01, far=100.0, image_height=600, image_width=800,
-                                      look_at=(0.0, 0.0, 1.0), up_direction=(0.0, 0.0, 1.0))
-            for m in (cam, TransformControlsDragStartMessage(name="/target"),
+        async with _browser_like_client(app) as ws:
+            for m in (TransformControlsDragStartMessage(name="/target"),
                       TransformControlsUpdateMessage(name="/target", wxyz=(1.0, 0.0, 0.0, 0.0),
                                                      position=new_target),
                       TransformControlsDragEndMessage(name="/target")):
