@@ -82,18 +82,22 @@ def std_bars(stds: dict[str, dict[str, float]], title: str, path: Path,
 
 def estimate_vs_truth(traces: dict[str, Trace], path: Path) -> Path:
     """f_hat_d - eta (the observer's estimate of the non-gravity disturbance) against the
-    ground-truth task-space external force J_M+^T tau_e, per axis."""
+    ground truth, per axis: the task-space external force J_M+^T tau_e, and that plus the
+    task image of the joint friction (which the observer also sees as disturbance)."""
     fig, axes = plt.subplots(3, 1, figsize=(6.4, 6.6), sharex=True)
     first = next(iter(traces.values()))
     for i, ax in enumerate(axes):
-        ax.plot(first.t, first.f_ext[:, i], color="k", lw=1.0, label="ground truth f_ext")
+        ax.plot(first.t, first.f_ext[:, i], color="k", lw=1.0, label="truth: external f_ext")
         for name, tr in traces.items():
             c, ls = _style(name)
+            if tr.f_fric is not None:
+                ax.plot(tr.t, tr.f_ext[:, i] + tr.f_fric[:, i], color=c, ls=":", lw=0.8,
+                        label=f"{name}: truth f_ext + friction")
             ax.plot(tr.t, tr.f_hat[:, i] - tr.eta[:, i], color=c, ls=ls, lw=1.0,
                     label=f"{name}: f_hat - eta")
         ax.set_ylabel(f"{AXES[i]} (N)")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+    axes[0].legend(fontsize=6)
     axes[-1].set_xlabel("time (s)")
     fig.suptitle("Observer estimate vs ground truth (task space)")
     return _save(fig, path)

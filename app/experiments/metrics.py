@@ -44,6 +44,9 @@ class Trace:
     f_ext: np.ndarray  # (n, 3) N, ground-truth task-space external force J_M+^T tau_e
     x_ref: np.ndarray  # (n, 3) m
     unstable: str | None  # the SimulationUnstable message, if the run blew up
+    # (n, 3) N, task image of the plant's joint friction, paper (load) sign: -J_M+^T tau_fric.
+    # The observer sees it as disturbance too; the controller's model does not know it.
+    f_fric: np.ndarray | None = None
 
     @property
     def completed(self) -> bool:
@@ -60,6 +63,7 @@ def simulate(scenario: Scenario, label: str = "", quiet: bool = False) -> Trace:
     f_hat = np.zeros((n + 1, 3))
     eta = np.zeros((n + 1, 3))
     f_ext = np.zeros((n + 1, 3))
+    f_fric = np.zeros((n + 1, 3))
     x_ref = np.zeros((n + 1, 3))
     q[0] = sim.q0
     x[0] = sim.model.ee_position(sim.q0)
@@ -81,20 +85,23 @@ def simulate(scenario: Scenario, label: str = "", quiet: bool = False) -> Trace:
             eta[k - 1] = o.eta
             x_ref[k - 1] = o.x_ref
             f_ext[k - 1] = o.f_ext
+            f_fric[k - 1] = -(sim.model.terms.JMpinv.T @ sim.plant.tau_fric)  # J_M+ of this tick
             if not quiet and n > every and k % every == 0:
                 _progress(f"{label}: {k * DT:.1f} / {n * DT:.1f} s simulated")
         f_hat[n], eta[n], x_ref[n], f_ext[n] = f_hat[n - 1], eta[n - 1], x_ref[n - 1], f_ext[n - 1]
+        f_fric[n] = f_fric[n - 1]
     except SimulationUnstable as e:
         unstable = str(e)
         k -= 1  # the failed tick's outputs are not kept
         t, q, x = t[: k + 1], q[: k + 1], x[: k + 1]
         f_hat, eta, x_ref, f_ext = f_hat[: k + 1], eta[: k + 1], x_ref[: k + 1], f_ext[: k + 1]
+        f_fric = f_fric[: k + 1]
     finally:
         sim.close()
     if not quiet:
         state = f"UNSTABLE ({unstable})" if unstable else "done"
         _progress(f"{label}: {t[-1]:.2f} s simulated in {time.perf_counter() - wall:.1f} s, {state}")
-    return Trace(t, q, x, f_hat, eta, f_ext, x_ref, unstable)
+    return Trace(t, q, x, f_hat, eta, f_ext, x_ref, unstable, f_fric)
 
 
 def _progress(msg: str) -> None:
@@ -126,6 +133,10 @@ def regulation_metrics(tr: Trace) -> dict[str, Any]:
         "mean_std_mm": float(d.std(axis=0).mean()),
         "max_joint_dev_deg": {f"q{i + 1}": float(v) for i, v in enumerate(qdev)},
         "estimate_rms_error_N": per_axis(np.sqrt((err**2).mean(axis=0))),
+        # against the external force plus the joint friction's task image, which the
+        # observer also sees as disturbance (what remains is Q-filter lag and model error)
+        "estimate_rms_error_with_friction_N": per_axis(
+            np.sqrt(((err - tr.f_fric) ** 2).mean(axis=0)) if tr.f_fric is not None else np.full(3, np.nan)),
     }
 
 
