@@ -16,7 +16,7 @@ from app.control.observer import LumpedParams, TaskDOB
 from app.kernels import max_abs
 from app.model import NV, ArmModel, TaskTerms
 from app.plant import DT, Plant
-from app.scenario import Controller, Friction, Lumped, Noise, ObserverMode, Obstacle, Scenario
+from app.scenario import Controller, Friction, Lumped, Noise, ObserverMode, Obstacle, Push, Scenario
 
 MAX_JOINT_SPEED = 60.0  # rad/s: beyond this the simulation is declared unstable
 
@@ -47,8 +47,19 @@ class TickOutput:
 
 class Simulation:
     def __init__(self, scenario: Scenario) -> None:
+        self.model = ArmModel.from_urdf()  # the arm is the same for every scenario
+        self.out = TickOutput(0.0, np.zeros(NV), np.zeros(NV), np.zeros(NV), np.zeros(3),
+                              np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
+        # true q at the start of the step: the wrenches act there (push points and contact
+        # points are computed before Bullet integrates), so tau_e's Jacobians are taken there
+        self._q_step = np.zeros(NV)
+        self._configure(scenario)
+        self.reset()
+
+    def _configure(self, scenario: Scenario) -> None:
+        """Build the plant, laws and observer of `scenario` (the model is kept)."""
         self.scenario = scenario
-        self.model = ArmModel.from_urdf()
         self.plant = Plant(friction=scenario.friction, noise=scenario.noise, seed=scenario.seed,
                            torque_limit=scenario.robot.torque_limit)
         self.q0 = np.deg2rad(np.array(scenario.robot.q0_deg, float))
@@ -64,22 +75,14 @@ class Simulation:
         self.task = scenario.mode
         self.x_ref = np.zeros(3)
         self.tick_count = 0
-        self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
-        self._events: list[tuple[int, int, object]] = []
-        # true q at the start of the step: the wrenches act there (push points and contact
-        # points are computed before Bullet integrates), so tau_e's Jacobians are taken there
-        self._q_step = np.zeros(NV)
-        self.out = TickOutput(0.0, np.zeros(NV), np.zeros(NV), np.zeros(NV), np.zeros(3),
-                              np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
-        self.reset()
+        self._events: list[tuple[int, int, Push | Obstacle]] = []
 
     # ------------------------------------------------------------------ set-up
     def reset(self, scenario: Scenario | None = None) -> None:
         """Back to q0 at rest, the scenario's perturbations re-armed, observers at steady state."""
         if scenario is not None and scenario != self.scenario:
             self.close()
-            self.__init__(scenario)  # type: ignore[misc]  # a new scenario rebuilds everything
-            return
+            self._configure(scenario)
         s = self.scenario
         self.plant.reset(self.q0)
         self.tick_count = 0
@@ -98,6 +101,10 @@ class Simulation:
         self.out.eta[:] = t.eta
         self.out.q[:] = self.q0
         self.out.v[:] = 0.0
+        self.out.t = 0.0
+        self.out.tau[:] = 0.0
+        self.out.f_ext[:] = 0.0
+        self.tau_ext[:] = 0.0
 
     # ------------------------------------------------------------------ live changes
     def set_observer(self, mode: ObserverMode) -> None:
@@ -170,9 +177,8 @@ class Simulation:
             if isinstance(ev, Obstacle):
                 self.plant.add_obstacle(ev)
             else:
-                self.plant.add_push(ev.link, np.array(ev.force), ev.duration,  # type: ignore[attr-defined]
-                                    None if ev.point is None else np.array(ev.point),  # type: ignore[attr-defined]
-                                    "scenario")
+                self.plant.add_push(ev.link, np.array(ev.force), ev.duration,
+                                    None if ev.point is None else np.array(ev.point), "scenario")
 
     def tick(self) -> TickOutput:
         """Advance one period; raises SimulationUnstable (state left as it was found)."""
