@@ -29,6 +29,17 @@ NV = 7
 
 
 @njit(cache=True)
+def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """out = A B, each entry summed over k in ascending order (A, B may be transposed views)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[1]):
+            s = 0.0
+            for k in range(A.shape[1]):
+                s += A[i, k] * B[k, j]
+            out[i, j] = s
+
+
+@njit(cache=True)
 def task_terms(q_in: np.ndarray, v_in: np.ndarray, x_in: np.ndarray, J6: np.ndarray,
                M_up: np.ndarray, Minv_up: np.ndarray, g_in: np.ndarray, Jd6: np.ndarray,
                C_in: np.ndarray, rates: bool, gamma: bool, mu: bool,
@@ -60,13 +71,7 @@ def task_terms(q_in: np.ndarray, v_in: np.ndarray, x_in: np.ndarray, J6: np.ndar
             J[r, j] = J6[r, j]
             s += J6[r, j] * v_in[j]
         xd[r] = s
-    # Y = M^-1 J^T (7x3)
-    for i in range(n):
-        for r in range(3):
-            s = 0.0
-            for k in range(n):
-                s += Minv[i, k] * J[r, k]
-            Y[i, r] = s
+    _matmul(Minv, J.T, Y)  # Y = M^-1 J^T (7x3)
     # A = J Y (symmetric): its upper triangle, inverted by the adjugate
     a = 0.0
     b = 0.0
@@ -139,12 +144,7 @@ def task_terms(q_in: np.ndarray, v_in: np.ndarray, x_in: np.ndarray, J6: np.ndar
     if gamma:
         # Gamma = J_M+^T (C - M J_M+ J_dot) J_M+, as eq. (7) prints it
         MJ = np.empty((n, 3))
-        for i in range(n):
-            for r in range(3):
-                s = 0.0
-                for k in range(n):
-                    s += M[i, k] * JM[k, r]
-                MJ[i, r] = s
+        _matmul(M, JM, MJ)
         CJ = np.empty((n, 3))
         for i in range(n):
             for r in range(3):
@@ -153,12 +153,7 @@ def task_terms(q_in: np.ndarray, v_in: np.ndarray, x_in: np.ndarray, J6: np.ndar
                     s += (C[i, k] - (MJ[i, 0] * Jdot[0, k] + MJ[i, 1] * Jdot[1, k]
                                      + MJ[i, 2] * Jdot[2, k])) * JM[k, r]
                 CJ[i, r] = s
-        for r in range(3):
-            for c_ in range(3):
-                s = 0.0
-                for k in range(n):
-                    s += JM[k, r] * CJ[k, c_]
-                Gamma[r, c_] = s
+        _matmul(JM.T, CJ, Gamma)
     # A_dot = J_dot Y + Y^T J_dot^T - Y^T (C + C^T) Y;  Lambda_dot = Lambda (-A_dot) Lambda
     CY = np.empty((n, 3))
     for i in range(n):
