@@ -85,7 +85,7 @@ def simulate(scenario: Scenario, label: str = "", quiet: bool = False) -> Trace:
             eta[k - 1] = o.eta
             x_ref[k - 1] = o.x_ref
             f_ext[k - 1] = o.f_ext
-            f_fric[k - 1] = -(sim.model.terms.JMpinv.T @ sim.plant.tau_fric)  # J_M+ of this tick
+            f_fric[k - 1] = o.f_fric
             if not quiet and n > every and k % every == 0:
                 _progress(f"{label}: {k * DT:.1f} / {n * DT:.1f} s simulated")
         f_hat[n], eta[n], x_ref[n], f_ext[n] = f_hat[n - 1], eta[n - 1], x_ref[n - 1], f_ext[n - 1]

@@ -182,7 +182,7 @@ class Runner:
         self._dirty = False
         n = int(HISTORY_S / (HISTORY_EVERY * DT))
         # t, dev A xyz mm, dev B xyz mm, q A deg (7), f_hat A (3), f_ext A (3), f_hat B (3)
-        self.history = {"t": Ring(n, 1), "dev": Ring(n, 6), "q": Ring(n, 7), "f": Ring(n, 9),
+        self.history = {"t": Ring(n, 1), "dev": Ring(n, 6), "q": Ring(n, 7), "f": Ring(n, 12),
                         "trace": Ring(n, 3)}
         self.snapshot: Snapshot = self._make_snapshot()
 
@@ -268,13 +268,14 @@ class Runner:
         h["t"].push(np.array([a.t]))
         dev = np.zeros(6)
         dev[:3] = (a.x - a.x_ref) * 1e3
-        f = np.zeros(9)
+        f = np.zeros(12)
         f[:3] = a.f_hat - a.eta  # the disturbance beyond the model's gravity
         f[3:6] = a.f_ext
+        f[9:] = a.f_ext + a.f_fric  # all the observer should see beyond gravity
         if len(self.sims) > 1:
             b = self.sims[1].out
             dev[3:] = (b.x - b.x_ref) * 1e3
-            f[6:] = b.f_hat - b.eta
+            f[6:9] = b.f_hat - b.eta
         h["dev"].push(dev)
         h["q"].push(np.rad2deg(a.q))
         h["f"].push(f)

@@ -43,13 +43,16 @@ class TickOutput:
     f_hat: np.ndarray  # (3,) observer estimate f_hat_d, N (eta when the observer is off)
     f_ext: np.ndarray  # (3,) ground truth J_M+^T tau_e of the step, N (paper sign)
     eta: np.ndarray  # (3,) model task-space gravity, N
+    # (3,) task image of the plant's joint friction in the step, paper (load) sign:
+    # -J_M+^T tau_fric. The observer sees it as disturbance too; the model does not know it.
+    f_fric: np.ndarray
 
 
 class Simulation:
     def __init__(self, scenario: Scenario) -> None:
         self.model = ArmModel.from_urdf()  # the arm is the same for every scenario
         self.out = TickOutput(0.0, np.zeros(NV), np.zeros(NV), np.zeros(NV), np.zeros(3),
-                              np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+                              np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
         self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
         # true q at the start of the step: the wrenches act there (push points and contact
         # points are computed before Bullet integrates), so tau_e's Jacobians are taken there
@@ -104,6 +107,7 @@ class Simulation:
         self.out.t = 0.0
         self.out.tau[:] = 0.0
         self.out.f_ext[:] = 0.0
+        self.out.f_fric[:] = 0.0
         self.tau_ext[:] = 0.0
 
     # ------------------------------------------------------------------ live changes
@@ -211,6 +215,8 @@ class Simulation:
         o.q[:] = plant.q
         o.v[:] = plant.v
         o.tau[:] = plant.tau_applied
+        np.dot(plant.tau_fric, t.JMpinv, out=o.f_fric)  # J_M+^T tau_fric
+        np.negative(o.f_fric, out=o.f_fric)
         if plant.wrenches:
             self._external_torque_into(plant.wrenches, self.tau_ext)
             np.dot(t.JMpinv.T, self.tau_ext, out=o.f_ext)

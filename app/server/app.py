@@ -475,8 +475,10 @@ class App:
             f_series = (viser.uplot.Series(label="t"),
                         viser.uplot.Series(label="f_hat (N)", stroke="#4363d8", width=1.5),
                         viser.uplot.Series(label="truth (N)", stroke="#222222", width=1.0, dash=(5.0, 3.0)),
-                        viser.uplot.Series(label="twin f_hat (N)", stroke="#42d4f4", width=1.0))
-            self.plot_f = gui.add_uplot((z,) * 4, f_series, title="Observer estimate vs truth (N)",
+                        viser.uplot.Series(label="twin f_hat (N)", stroke="#42d4f4", width=1.0),
+                        viser.uplot.Series(label="truth + friction (N)", stroke="#888888", width=1.0,
+                                           dash=(2.0, 2.0)))
+            self.plot_f = gui.add_uplot((z,) * 5, f_series, title="Observer estimate vs truth (N)",
                                         scales=no_time, axes=time_axes, aspect=1.6)
             log = {"x": viser.uplot.Scale(time=False, distr=3), "y": viser.uplot.Scale(distr=3)}
             qs = (viser.uplot.Series(label="f (Hz)"),
@@ -638,7 +640,7 @@ class App:
         self.plot_q.data = (t, *(q[:, i] for i in range(7)))
         f = h["f"][sl]
         ax = "XYZ".index(self.force_axis.value)
-        self.plot_f.data = (t, f[:, ax], f[:, 3 + ax], f[:, 6 + ax] if twin else f[:, ax])
+        self.plot_f.data = (t, f[:, ax], f[:, 3 + ax], f[:, 6 + ax] if twin else f[:, ax], f[:, 9 + ax])
 
     def _show_series(self, twin: bool, joint: str) -> None:
         key = (twin, joint)
@@ -651,7 +653,7 @@ class App:
         self.plot_q.series = tuple(
             [q[0]] + [{**d, "show": joint in ("all", f"q{i + 1}")} for i, d in enumerate(q[1:])])  # type: ignore[misc]
         f = list(self.plot_f.series)
-        self.plot_f.series = (*f[:3], {**f[3], "show": twin})  # type: ignore[misc]
+        self.plot_f.series = (*f[:3], {**f[3], "show": twin}, *f[4:])  # type: ignore[misc]
 
 
 def serve(runner: Runner, *, host: str = "127.0.0.1", port: int = 8080, verbose: bool = False) -> App:
