@@ -51,7 +51,7 @@ PUSH_PERIOD_S = 0.25  # a new push every 0.25 s ...
 PUSH_DURATION_S = 0.15  # ... lasting 0.15 s, so pushes are active 60 % of the time
 # A static box under the hand, its top 2 mm into the hand's collision cylinder
 # (radius 0.028 m around the hand at z = 0.69 m at q0): the hand rests on it.
-CONTACT_BOX = Obstacle(shape="box", size=(0.06, 0.06, 0.04), position=(0.35, -0.14, 0.644))
+CONTACT_BOX = Obstacle(shape="box", size=(0.06, 0.06, 0.04), position=(0.329, -0.020, 0.644))
 
 
 def bench_scenario(seconds: float, mode: ObserverMode, coriolis: Coriolis | None = None) -> Scenario:

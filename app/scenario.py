@@ -102,7 +102,7 @@ class Friction:
 class Reaching:
     """Human-like reaching law of Section VII, eq. (21)-(25)."""
 
-    target: Vec3 = (0.40, -0.34, 0.79)  # m, world: 0.2 m to the right (-Y) of q0's hand, 0.1 m up
+    target: Vec3 = (0.376, -0.203, 0.79)  # m, world: 0.2 m to the right (-Y) of q0's hand, 0.1 m up
     # Stiff spring, short muscle filter: the only set found that reaches and stays stable for
     # both observers (not human-like: a 3 m/s early spike). The seeded search for a bell-shaped
     # reach (`tsdob experiment reaching --tune N --stage 1..5`) found none that also stays

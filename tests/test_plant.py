@@ -9,6 +9,7 @@ contact normal, the lateral friction directions or the application point breaks 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterator
 from dataclasses import replace
 
@@ -237,7 +238,10 @@ def test_push_residual_matches_the_wrench(model: ArmModel, make_plant: Callable[
 
 
 # ------------------------------------------------------------------ obstacles
-FOREARM_Z = 0.69  # m: the forearm's axis at q0 (see the URDF comment)
+# The forearm's axis at q0 (URDF comment): from the elbow at (0, -0.14, 0.69) m, 20 deg inward
+# of forward; FOREARM_XY is the axis point 0.2 m forward of the elbow.
+FOREARM_Z = 0.69  # m
+FOREARM_XY = (0.2, -0.14 + 0.2 * math.tan(math.radians(20.0)))  # m
 
 
 def test_static_box_contact_pushes_up_and_matches_the_residual(
@@ -245,7 +249,7 @@ def test_static_box_contact_pushes_up_and_matches_the_residual(
     """The arm presses its forearm down onto a static box under it."""
     p = make_plant()
     p.reset(q0)
-    box = Obstacle(shape="box", size=(0.3, 0.2, 0.1), position=(0.2, -0.14, FOREARM_Z - 0.04 - 0.05))
+    box = Obstacle(shape="box", size=(0.3, 0.2, 0.1), position=(*FOREARM_XY, FOREARM_Z - 0.04 - 0.05))
     p.add_obstacle(box)
     press = np.array([0.0, 0.0, -10.0])  # N, on link 5's COM, exerted through the motors
 
@@ -269,7 +273,7 @@ def test_dropped_sphere_hits_and_matches_the_residual(
     p = make_plant()
     p.reset(q0)
     drop_height = 0.2  # m above the forearm's axis
-    ball = Obstacle(shape="sphere", size=(0.04,), position=(0.2, -0.14, FOREARM_Z + drop_height), mass=0.5)
+    ball = Obstacle(shape="sphere", size=(0.04,), position=(*FOREARM_XY, FOREARM_Z + drop_height), mass=0.5)
     body = p.add_obstacle(ball)
     z0 = p.obstacle_poses()[0][2][2]
     log = _run_checking_residual(model, p, 250, lambda q, v: _gravity(model, q))
@@ -347,7 +351,7 @@ def test_same_scenario_twice_is_bit_identical() -> None:
         seed=7, noise=Noise(q_std=1e-5, v_std=1e-4),
         push=(Push(link=4, force=(0.0, 8.0, -4.0), start=0.02, duration=0.05),
               Push(link=2, force=(6.0, 0.0, 0.0), start=0.06, duration=0.04, point=(0.0, 0.02, 0.05))),
-        obstacle=(Obstacle(shape="sphere", size=(0.03,), position=(0.2, -0.14, 0.8), mass=0.3),))
+        obstacle=(Obstacle(shape="sphere", size=(0.03,), position=(*FOREARM_XY, 0.8), mass=0.3),))
     a, b = _trajectory(s, 250), _trajectory(s, 250)
     for key in a:
         assert np.array_equal(a[key], b[key]), key
@@ -360,7 +364,7 @@ def test_simulation_ground_truth_tau_ext_matches_the_residual(model: ArmModel) -
     """Simulation.tau_ext (paper sign, a load) = tau + tau_fric - (M a + C v + g) at the state
     the step started from, and f_ext = J_M+^T tau_ext, with pushes and a dropped sphere."""
     s = Scenario(push=(Push(link=4, force=(0.0, 30.0, -10.0), start=0.0, duration=0.3),),
-                 obstacle=(Obstacle(shape="sphere", size=(0.04,), position=(0.2, -0.14, 0.89), mass=0.5),))
+                 obstacle=(Obstacle(shape="sphere", size=(0.04,), position=(*FOREARM_XY, 0.89), mass=0.5),))
     sim = Simulation(s)
     try:
         hits = 0

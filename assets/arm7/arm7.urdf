@@ -18,11 +18,16 @@
   which matches Table 1: Izz (about the long axis) is the smallest moment of the
   elongated links 2-5.
 
-  q = 0 is a T-pose with the hand bent 90 deg at the wrist; q0 of eq. (20),
+  q = 0 is a T-pose with the hand bent 90 deg at the wrist (and the upper arm turned
+  20 deg about its axis, joint 3's zero offset); q0 of eq. (20),
   (0, 90, 90, -90, 90, 0, 90) deg, is the natural pose: upper arm hanging down,
-  elbow bent 90 deg, forearm and hand pointing forward, hand at (0.40, -0.14, 0.69) m.
+  elbow bent 90 deg, forearm and hand pointing forward and 20 deg inward, as a resting
+  arm's do, the hand in front of the body's midline: hand at (0.376, -0.003, 0.69) m.
   There the 3x7 position Jacobian has singular values 0.62, 0.52, 0.21 m (far
-  from singular).
+  from singular). The inward turn also makes joint 1 part of the self-motion at q0:
+  the hand's forward (X) velocity comes from joint 1 (0.31 m/rad) and joint 3
+  (0.14 m/rad), so joint 1 can yield to a push while the hand holds still (with the
+  forearm straight forward only joint 1 moved the hand in X).
 
   Centres of mass: Table 1 gives no COMs; each is at mid-length of its link
   (z = l_i / 2 in the link frame), as for a link of uniform section. Link 6
@@ -74,9 +79,11 @@
     <collision><origin xyz="0 0 0.065"/><geometry><cylinder radius="0.045" length="0.12"/></geometry></collision>
   </link>
 
+  <!-- Joint 3's zero is turned -20 deg about its axis: at q3 = 90 deg the forearm points
+       20 deg inward, the hand in front of the body's midline. -->
   <joint name="joint3" type="revolute">
     <parent link="link2"/><child link="link3"/>
-    <origin xyz="0 0 0.13" rpy="0 0 0"/>
+    <origin xyz="0 0 0.13" rpy="0 0 -0.3490658503988659"/>
     <axis xyz="0 0 1"/>
     <limit lower="-3.14159" upper="3.14159" effort="200" velocity="20"/>
   </joint>
