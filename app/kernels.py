@@ -319,3 +319,39 @@ def reaching_torque(C: np.ndarray, f_mus: np.ndarray, k: float, a: np.ndarray, y
             acc += JM[i, rr] * tau[i]
         f[rr] = acc
     return phi
+
+
+@njit(cache=True)
+def reaching_task_torque(w2: float, c: float, a: float, ya: np.ndarray, target: np.ndarray, dx0: float,
+                         x: np.ndarray, xd: np.ndarray, g: np.ndarray, v: np.ndarray, J: np.ndarray,
+                         JM: np.ndarray, Mn: np.ndarray, hn: np.ndarray, f_hat: np.ndarray,
+                         null_damping: float, ya_new: np.ndarray, tau: np.ndarray, f: np.ndarray) -> float:
+    """One step of the task-space form of the reaching law (app.control.laws): returns phi,
+    writes the filtered acceleration command ya_new = a ya + (1 - a) [c sin(phi) x_dot +
+    w2 cos(phi) dx], the task force f = -Mn ya_new + hn + f_hat, and the torque
+    tau = J^T f + N^T tau0 with tau0 = g - D_n v (so f = J_M+^T tau)."""
+    n = tau.shape[0]
+    d0 = x[0] - target[0]
+    d1 = x[1] - target[1]
+    d2 = x[2] - target[2]
+    r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    phi = min(max(np.pi * (dx0 - r) / (2.0 * dx0), 0.0), 0.5 * np.pi)
+    s = c * np.sin(phi)
+    k = w2 * np.cos(phi)
+    ya_new[0] = a * ya[0] + (1.0 - a) * (s * xd[0] + k * d0)
+    ya_new[1] = a * ya[1] + (1.0 - a) * (s * xd[1] + k * d1)
+    ya_new[2] = a * ya[2] + (1.0 - a) * (s * xd[2] + k * d2)
+    for rr in range(3):
+        f[rr] = hn[rr] + f_hat[rr] - (Mn[rr, 0] * ya_new[0] + Mn[rr, 1] * ya_new[1] + Mn[rr, 2] * ya_new[2])
+    tau0 = np.empty(n)
+    for i in range(n):
+        tau0[i] = g[i] - null_damping * v[i]
+    w = np.empty(3)
+    for rr in range(3):
+        acc = 0.0
+        for i in range(n):
+            acc += JM[i, rr] * tau0[i]
+        w[rr] = f[rr] - acc
+    for i in range(n):
+        tau[i] = tau0[i] + (J[0, i] * w[0] + J[1, i] * w[1] + J[2, i] * w[2])
+    return phi

@@ -19,6 +19,7 @@ ObserverMode = Literal["off", "lumped", "nonlinear"]
 OBSERVER_MODES: tuple[ObserverMode, ...] = ("off", "lumped", "nonlinear")
 Coriolis = Literal["full", "paper"]
 TaskMode = Literal["regulation", "reaching"]
+ReachForm = Literal["task", "joint"]
 Shape = Literal["sphere", "box"]
 
 Q0_DEG = (0.0, 90.0, 90.0, -90.0, 90.0, 0.0, 90.0)  # eq. (20)
@@ -100,13 +101,25 @@ class Friction:
 
 @dataclass(frozen=True, kw_only=True)
 class Reaching:
-    """Human-like reaching law of Section VII, eq. (21)-(25)."""
+    """Human-like reaching law of Section VII, eq. (21)-(25) (app.control.laws).
+
+    `form = "task"` (default): the shaping of eq. (22)-(25) and the muscle filter applied
+    per unit nominal mass in task space, a = -W_f[c sin(phi) x_dot + w2 cos(phi) dx],
+    f = R_N(a); human-like on this arm for both observers (docs/REPRODUCTION.md).
+    `form = "joint"`: eq. (21) as printed, with per-joint C_i, f_i, k and tau_i."""
 
     target: Vec3 = (0.376, -0.203, 0.79)  # m, world: 0.2 m to the right (-Y) of q0's hand, 0.1 m up
-    # Stiff spring, short muscle filter: the only set found that reaches and stays stable for
-    # both observers (not human-like: a 3 m/s early spike). The seeded search for a bell-shaped
-    # reach (`tsdob experiment reaching --tune N --stage 1..5`) found none that also stays
-    # stable: docs/REPRODUCTION.md, Reaching.
+    form: ReachForm = "task"
+    # task form: the 1-D point-mass analysis of docs/REPRODUCTION.md (bell-shaped, peak
+    # near mid-movement, within 5 mm of a 0.22 m target in ~0.65 s)
+    task_stiffness: float = 12.5  # w2, 1/s^2 (N/m per kg of nominal mass)
+    task_damping: float = 6.5  # c, 1/s (N s/m per kg)
+    task_tau: float = 0.08  # s, muscle low-pass
+    null_damping: float = 0.5  # N m s/rad, task form's null space: tau0 = g - D_n v
+    # joint form (eq. 21 as printed): a stiff spring and a short muscle filter, the only set
+    # found that reaches and stays stable for both observers (not human-like: a 3 m/s early
+    # spike); the seeded search for a bell-shaped reach with this form
+    # (`tsdob experiment reaching --tune N --stage 1..5`) found none: docs/REPRODUCTION.md.
     C: Vec7 = (30.0, 30.0, 30.0, 30.0, 1.7, 1.7, 1.7)  # peak joint damping C_i, N m s/rad
     f: Vec7 = (1.0, 1.0, 1.0, 1.0, 0.63, 0.63, 0.63)  # muscle stiffness coefficients f_i
     k: float = 790.0  # virtual spring, N/m
@@ -250,6 +263,11 @@ def parse(data: dict[str, Any], source: str = "<dict>") -> Scenario:
         "viscous": lambda w, v: n(w, v, lo=0, hi=100), "coulomb": lambda w, v: n(w, v, lo=0, hi=100)})
     reaching = lambda w, v: _build(cx, w, v, Reaching, {
         "target": lambda w, v: cx.vector(w, v, 3, lo=-3, hi=3),
+        "form": lambda w, v: cx.choice(w, v, ("task", "joint")),
+        "task_stiffness": lambda w, v: n(w, v, lo=0, hi=1e4),
+        "task_damping": lambda w, v: n(w, v, lo=0, hi=1e3),
+        "task_tau": lambda w, v: n(w, v, lo=1e-3, hi=10),
+        "null_damping": lambda w, v: n(w, v, lo=0, hi=1e3),
         "C": lambda w, v: cx.vector(w, v, 7, lo=0, hi=1e3),
         "f": lambda w, v: cx.vector(w, v, 7, lo=0, hi=1e3),
         "k": lambda w, v: n(w, v, lo=0, hi=1e5),

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from app.cli import main as tsdob
 from app.experiments.metrics import Trace, finite_tree, regulation_metrics, simulate
@@ -129,22 +130,56 @@ def test_reach_metrics_on_a_known_path() -> None:
     assert short["time_to_5mm_s"] is None and short["overshoot_mm"] == 0.0
 
 
-def test_canonical_reach_holds_the_path_while_the_joints_deviate() -> None:
-    """Behaviour (Figs. 12-15): with both observers the defaults bring the hand within 45 mm of
-    the 224 mm target in 1.5 s, and the perturbations turn joint 5 by several degrees (and
-    the other joints by degrees) while the hand's path stays within 40 mm of the unperturbed one."""
+def test_canonical_reach_is_human_like_and_holds_the_path_while_the_joints_deviate() -> None:
+    """Behaviour (Figs. 12-15), task form: for both observers one bell-shaped speed peak near
+    mid-movement, well under 1 m/s, a 0.5-1.0 s movement, a quasi-straight path ending within
+    5 mm of the 224 mm target; perturbed, the joints turn by degrees to tens of degrees while
+    the hand's path stays within 10 mm of the unperturbed one."""
     s: Scenario = load(SCENARIOS / "reaching.toml")
+    assert s.reaching.form == "task"
     for mode in ("nonlinear", "lumped"):
         sc = s.with_observer(mode)  # type: ignore[arg-type]
         a = simulate(unperturbed(sc), quiet=True)
         b = simulate(sc, quiet=True)
         assert a.completed and b.completed, mode
         ma, mb = movement(a), movement(b)
-        assert ma["final_error_mm"] < 45.0 and mb["final_error_mm"] < 45.0, (mode, ma, mb)
+        for m in (ma, mb):
+            assert 0.4 < m["peak_time_fraction"] < 0.6 and m["peak_speed_m_s"] < 1.0, (mode, m)
+            assert 0.5 < m["movement_end_s"] < 1.0 and m["straightness"] < 0.05, (mode, m)
+            assert m["final_error_mm"] < 5.0 and m["time_to_5mm_s"] is not None, (mode, m)
+        assert ma["straightness"] < 0.02, (mode, ma)
         d = deviation(a, b)
         q = d["max_joint_dev_deg"]
-        assert q["q5"] > 8.0 and q["q1"] > 2.0 and q["q3"] > 2.0, (mode, q)
-        assert d["path_distance"]["max_mm"] < 40.0, (mode, d["path_distance"])
+        assert q["q1"] > 3.0 and q["q2"] > 10.0 and q["q3"] > 10.0 and q["q5"] > 3.0, (mode, q)
+        assert d["path_distance"]["max_mm"] < 10.0, (mode, d["path_distance"])
+
+
+def test_task_form_reach_is_the_point_mass_of_the_law() -> None:
+    """With a DOB the hand obeys the observer's nominal model, and the task form commands
+    through it, so the unperturbed reach is the 1-D point mass of eq. (21)-(25)
+    (`point_mass_reach`) along the start-target line, for either nominal model."""
+    s: Scenario = load(SCENARIOS / "reaching.toml")
+    r = s.reaching
+    x0 = np.array([0.376, -0.003, 0.69])
+    pm = point_mass_reach(r.task_stiffness, r.task_damping, r.task_tau,
+                          r0=float(np.linalg.norm(np.array(r.target) - x0)))
+    for mode in ("nonlinear", "lumped"):
+        m = movement(simulate(unperturbed(s.with_observer(mode)), quiet=True))  # type: ignore[arg-type]
+        assert m["peak_time_s"] == pytest.approx(pm.peak_time_s, rel=0.06), (mode, m, pm)
+        assert m["peak_speed_m_s"] == pytest.approx(pm.peak_speed_m_s, rel=0.1), (mode, m, pm)
+        assert m["movement_end_s"] == pytest.approx(pm.movement_end_s, rel=0.06), (mode, m, pm)
+
+
+def test_joint_form_as_printed_spikes_early() -> None:
+    """The documented negative result: eq. (21) as printed with the only stable set found
+    (scenarios/reaching_joint.toml) reaches with an early speed spike, not a bell."""
+    s: Scenario = load(SCENARIOS / "reaching_joint.toml")
+    assert s.reaching.form == "joint"
+    for mode in ("nonlinear", "lumped"):
+        tr = simulate(unperturbed(s.with_observer(mode)), quiet=True)  # type: ignore[arg-type]
+        m = movement(tr)
+        assert tr.completed and m["final_error_mm"] < 30.0, (mode, m)
+        assert m["peak_speed_m_s"] > 1.5 and m["peak_time_s"] < 0.1, (mode, m)
 
 
 def test_point_mass_model_of_the_reaching_law() -> None:

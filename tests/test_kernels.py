@@ -9,6 +9,7 @@ import pytest
 from helpers import assert_close
 
 from app.control.laws import ReachingLaw, RegulationLaw
+from app.control.observer import LumpedParams, TaskDOB
 from app.kernels import max_abs
 from app.model import NV, ArmModel
 
@@ -82,3 +83,49 @@ def test_reaching_torque_is_eq21_to_25(model: ArmModel) -> None:
         assert_close(f, t.JMpinv.T @ tau, atol=1e-12)
         phis.append(phi)
     assert 0.0 < min(phis) < max(phis) < np.pi / 2  # the sin/cos blend, not a clipped end
+
+
+@pytest.mark.parametrize("kind", ["lumped", "nonlinear"])
+def test_reaching_task_form_is_the_shaped_acceleration_through_the_nominal(model: ArmModel,
+                                                                           kind: str) -> None:
+    """Task form: ya = W_f[c sin(phi) x_dot + w2 cos(phi) dx], f = -Mn ya + hn + f_hat,
+    tau = J^T f + N^T (g - D_n v), written out in numpy, with the observer's own nominal terms."""
+    rng = np.random.default_rng(17)
+    dt, w2, c, tau_m, dn = 1e-3, 12.5, 6.5, 0.08, 0.7
+    law = ReachingLaw(C=np.ones(NV), f=np.ones(NV), k=1.0, tau=np.full(NV, 0.05), dt=dt, form="task",
+                      task_stiffness=w2, task_damping=c, task_tau=tau_m, null_damping=dn)
+    dob = TaskDOB(kind=kind, cutoff_hz=20.0, dt=dt,  # type: ignore[arg-type]
+                  lumped=LumpedParams(mass=np.array([2.5, 2.2, 2.2]), damping=np.array([1.0, 1e-5, 1e-5])),
+                  coriolis="paper")
+    q = rng.uniform(-1.0, 1.0, NV)
+    x0 = model.update(q, np.zeros(NV)).x.copy()
+    target = x0
+    law.start(x0 + np.array([0.0, 0.3, 0.0]), target)
+    a, ya = math.exp(-dt / tau_m), np.zeros(3)
+    Mn, hn = np.zeros((3, 3)), np.zeros(3)
+    phis = []
+    for _ in range(30):
+        t = model.update(q + rng.normal(0.0, 0.1, NV), rng.normal(0.0, 1.0, NV))
+        dob.nominal_terms(t, Mn, hn)
+        if kind == "lumped":
+            assert_close(Mn, np.diag([2.5, 2.2, 2.2]), atol=0.0)
+            assert_close(hn, np.array([1.0, 1e-5, 1e-5]) * t.xd, atol=0.0)
+        else:
+            assert_close(Mn, t.Lambda, atol=0.0)
+            assert_close(hn, t.Gamma @ t.xd, atol=1e-12)
+        f_hat = rng.normal(0.0, 3.0, 3)
+        tau, f = law.torque(t, f_hat, Mn, hn)
+        dx = t.x - target
+        phi = float(np.clip(np.pi * (0.3 - np.linalg.norm(dx)) / 0.6, 0.0, np.pi / 2))
+        ya = a * ya + (1 - a) * (c * np.sin(phi) * t.xd + w2 * np.cos(phi) * dx)
+        want_f = -Mn @ ya + hn + f_hat
+        want = t.J.T @ want_f + model.null_projector_T() @ (t.g - dn * t.v)
+        assert law.phi == pytest.approx(phi, abs=1e-12)
+        assert_close(law.ya, ya, atol=1e-12)
+        assert_close(f, want_f, atol=1e-9)
+        assert_close(tau, want, atol=1e-9)
+        assert_close(t.JMpinv.T @ tau, f, atol=1e-9)  # the observer is told the force it gets
+        phis.append(phi)
+    assert 0.0 < min(phis) < max(phis) < np.pi / 2
+    with pytest.raises(ValueError, match="nominal model"):
+        law.torque(t, f_hat)

@@ -312,4 +312,4 @@ def test_q0_pose_is_upper_arm_down_forearm_forward(model: ArmModel, q0: np.ndarr
     fore = (wrist - elbow) / np.linalg.norm(wrist - elbow)
     assert_close(upper, [0.0, 0.0, -1.0], atol=1e-9, what="upper arm hangs down")
     inward = np.radians(20.0)  # joint 3's zero offset (URDF): the forearm points 20 deg inward
-    assert_close(fore, [np.cos(inward), np.sin(inward), 0.0], atol=1e-9, what="forearm points forward, inward")
+    assert_close(fore, [np.cos(inward), np.sin(inward), 0.0], atol=1e-9, what="forearm forward, inward")

@@ -66,6 +66,9 @@ def test_full_fixture_parses_every_key() -> None:
     assert s.friction == Friction(viscous=0.5, coulomb=0.25)
     assert s.noise.v_std == 1e-3
     assert s.reaching.k == 120.0 and s.reaching.tau[-1] == 0.06
+    r = s.reaching
+    got = (r.form, r.task_stiffness, r.task_damping, r.task_tau, r.null_damping)
+    assert got == ("joint", 20.0, 8.0, 0.05, 1.0)
 
 
 def test_scenarios_are_frozen() -> None:
@@ -112,6 +115,8 @@ MALFORMED = [
     ("noise_too_large", "[noise]\nq_std = 5.0\n", "noise.q_std"),
     ("friction_negative", "[friction]\ncoulomb = -1.0\n", "friction.coulomb"),
     ("reaching_tau_length", "[reaching]\ntau = [0.05, 0.05]\n", "reaching.tau"),
+    ("reaching_unknown_form", '[reaching]\nform = "cartesian"\n', "reaching.form"),
+    ("reaching_task_tau_zero", "[reaching]\ntask_tau = 0.0\n", "reaching.task_tau"),
     ("not_finite", "[controller]\ncutoff_hz = nan\n", "controller.cutoff_hz"),
 ]
 

@@ -33,13 +33,34 @@ through J^T, as in eq. (13); N^T g plays the same role as in regulation. phi is 
 so that a perturbation that takes the hand further away than at the start cannot make
 the damping negative. W_f is discretised exactly for a held input (a = e^{-dt/tau_i})
 and starts at zero: the muscles are relaxed when the reach begins.
+
+That is `form = "joint"`, eq. (21) as printed. On this arm it gives no human-like reach
+(docs/REPRODUCTION.md): the bracket is a joint torque, so its task image J_M+^T K_V v and
+J_M+^T F_mus J^T dx depend on how the light wrist and the heavy shoulder share the motion,
+and its null-space image drives the redundancy. **Task form** (`form = "task"`, the
+default) keeps eq. (22)-(25)'s shaping and the muscle filter but applies them in task
+space, per unit of the observer's nominal mass:
+
+    a     = -W_f [c sin(phi) x_dot + w2 cos(phi) dx]           acceleration command
+    f     = R_N(a) + f_hat_d = M_N a + h_N + f_hat_d            R_N the observer's nominal model
+    tau   = J^T f + N^T (g - D_n v)
+
+with (M_N, h_N) = (M_s', B_s' x_dot) for the lumped observer, (Lambda, Gamma x_dot) (or
+mu with `coriolis = "full"`) for the nonlinear one, (Lambda, 0) with the observer off.
+A DOB makes the hand obey its nominal model, R_N(x) = f - f_hat_d = R_N(a), so x_ddot = a:
+every axis is the 1-D point mass of eq. (21)-(25) that `experiments.reaching.point_mass_reach`
+integrates, whatever the arm's inertia. W_f filters the acceleration (not the force): with a
+configuration-dependent M_N = Lambda(q) a filtered force would not be the filtered
+acceleration (measured: the nonlinear reach then overshot by 44 mm). D_n damps the null space.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from app.kernels import reaching_torque, regulation_torque
+from app.kernels import reaching_task_torque, reaching_torque, regulation_torque
 from app.model import TaskTerms
 
 
@@ -64,12 +85,20 @@ class RegulationLaw:
 
 
 class ReachingLaw:
-    def __init__(self, *, C: np.ndarray, f: np.ndarray, k: float, tau: np.ndarray, dt: float) -> None:
+    def __init__(self, *, C: np.ndarray, f: np.ndarray, k: float, tau: np.ndarray, dt: float,
+                 form: str = "joint", task_stiffness: float = 0.0, task_damping: float = 0.0,
+                 task_tau: float = 0.08, null_damping: float = 0.0) -> None:
+        self.form = form
         self.C = np.asarray(C, float).copy()
         self.f = np.asarray(f, float).copy()
         self.k = float(k)
         self.a = np.exp(-dt / np.asarray(tau, float))
-        self.y = np.zeros(7)
+        self.w2 = float(task_stiffness)
+        self.c = float(task_damping)
+        self.a_task = math.exp(-dt / float(task_tau))
+        self.null_damping = float(null_damping)
+        self.y = np.zeros(7)  # joint form: filtered torque
+        self.ya = np.zeros(3)  # task form: filtered acceleration command (a = -ya)
         self.target = np.zeros(3)
         self.dx0 = 1.0
         self.phi = 0.0
@@ -78,16 +107,29 @@ class ReachingLaw:
         self.target = np.asarray(target, float).copy()
         self.dx0 = max(float(np.linalg.norm(x0 - self.target)), 1e-9)
         self.y[:] = 0.0
+        self.ya[:] = 0.0
         self.phi = 0.0
 
-    def torque(self, t: TaskTerms, f_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def torque(self, t: TaskTerms, f_hat: np.ndarray, Mn: np.ndarray | None = None,
+               hn: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(tau (7,), f = J_M+^T tau (3,)) for the state in `t` and f_hat_d (3,); new arrays,
-        computed by one compiled kernel (app.kernels.reaching_torque). Advances the muscle
-        filter `y` (a new array each call) and sets `phi`."""
-        y = np.empty(7)
+        computed by one compiled kernel. The task form needs the observer's nominal model at
+        this state, Mn (3x3) and hn (3,) (`TaskDOB.nominal_terms`). Advances the muscle filter
+        (`y` or `ya`, a new array each call) and sets `phi`."""
         tau = np.empty(7)
         f = np.empty(3)
+        fh = np.asarray(f_hat, float)
+        if self.form == "task":
+            if Mn is None or hn is None:
+                raise ValueError("the task form of the reaching law needs the nominal model (Mn, hn)")
+            ya = np.empty(3)
+            self.phi = reaching_task_torque(self.w2, self.c, self.a_task, self.ya, self.target, self.dx0,
+                                            t.x, t.xd, t.g, t.v, t.J, t.JMpinv, Mn, hn, fh,
+                                            self.null_damping, ya, tau, f)
+            self.ya = ya
+            return tau, f
+        y = np.empty(7)
         self.phi = reaching_torque(self.C, self.f, self.k, self.a, self.y, self.target, self.dx0,
-                                   t.x, t.v, t.g, t.J, t.JMpinv, np.asarray(f_hat, float), y, tau, f)
+                                   t.x, t.v, t.g, t.J, t.JMpinv, fh, y, tau, f)
         self.y = y
         return tau, f

@@ -151,6 +151,20 @@ class TaskDOB:
         mu = t.mu_full if self.coriolis == "full" else t.Gamma @ t.xd
         return t.Lambda @ xdd + mu
 
+    def nominal_terms(self, t: TaskTerms, out_M: np.ndarray, out_h: np.ndarray) -> None:
+        """R_N x = M_N x_ddot + h_N at the current state: writes M_N (3x3) and h_N (3,)
+        (lumped: diag M_s', B_s' x_dot; nonlinear: Lambda, Gamma x_dot or mu)."""
+        if self.kind == "lumped":
+            out_M[:] = 0.0
+            out_M[0, 0], out_M[1, 1], out_M[2, 2] = self.lumped.mass
+            np.multiply(self.lumped.damping, t.xd, out=out_h)
+            return
+        out_M[:] = t.Lambda
+        if self.coriolis == "full":
+            out_h[:] = t.mu_full
+        else:
+            np.dot(t.Gamma, t.xd, out=out_h)
+
     # ---------------------------------------------------------------- filter
     def estimate(self) -> np.ndarray:
         """f_hat_d (3,) N, world axes."""

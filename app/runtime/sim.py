@@ -71,7 +71,11 @@ class Simulation:
         self.law = RegulationLaw(K=np.array(c.K), B=np.array(c.B), null_damping=c.null_damping,
                                  null_stiffness=c.null_stiffness, q_home=self.q0)
         r = scenario.reaching
-        self.reach = ReachingLaw(C=np.array(r.C), f=np.array(r.f), k=r.k, tau=np.array(r.tau), dt=DT)
+        self.reach = ReachingLaw(C=np.array(r.C), f=np.array(r.f), k=r.k, tau=np.array(r.tau), dt=DT,
+                                 form=r.form, task_stiffness=r.task_stiffness, task_damping=r.task_damping,
+                                 task_tau=r.task_tau, null_damping=r.null_damping)
+        self._Mn = np.zeros((3, 3))  # the nominal model the task-form reach commands through
+        self._hn = np.zeros(3)
         self.dob = TaskDOB(kind="lumped" if c.observer == "lumped" else "nonlinear",
                            cutoff_hz=c.cutoff_hz, dt=DT, lumped=_lumped(scenario.lumped),
                            coriolis=c.coriolis)
@@ -196,7 +200,13 @@ class Simulation:
         o.x[:] = t.x
         f_hat = t.eta if self.mode == "off" else self.dob.estimate()
         if self.task == "reaching":
-            tau, f = self.reach.torque(t, f_hat)
+            if self.reach.form == "task":
+                if self.mode == "off":  # no observer: command through the model's Lambda
+                    self._Mn[:] = t.Lambda
+                    self._hn[:] = 0.0
+                else:
+                    self.dob.nominal_terms(t, self._Mn, self._hn)
+            tau, f = self.reach.torque(t, f_hat, self._Mn, self._hn)
             o.x_ref[:] = self.reach.target
         else:
             tau, f = self.law.torque(t, self.x_ref, f_hat)
