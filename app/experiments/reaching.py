@@ -29,7 +29,7 @@ from __future__ import annotations
 import json
 import math
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -128,6 +128,12 @@ def run(s: Scenario, out: Path, *, quiet: bool = False) -> dict[str, Any]:
         traces[mode] = {"unperturbed": a, "perturbed": b}
         res["observers"][mode] = {"unperturbed": movement(a), "perturbed": movement(b),
                                   "deviation": deviation(a, b)}
+    r = s.reaching
+    if r.form == "task":  # what an ideal DOB makes of the law: the 1-D point mass along the line
+        x0 = traces[OBSERVERS[0]]["unperturbed"].x[0]
+        res["point_mass"] = asdict(point_mass_reach(r.task_stiffness, r.task_damping, r.task_tau,
+                                                    r0=float(np.linalg.norm(np.array(r.target) - x0)),
+                                                    duration=s.duration))
     res["unstable_runs"] = [f"{m} {k}" for m, r in res["observers"].items()
                             for k in ("unperturbed", "perturbed") if not r[k]["completed"]]
     res["figures"] = [p.name for p in write_figures(traces, s, out)]
@@ -155,7 +161,22 @@ def _f(v: Any, fmt: str = ".2f") -> str:
 
 
 def markdown(r: dict[str, Any]) -> str:
-    lines = [f"# Reaching: {r['scenario_file']}", "",
+    rr = r["reaching"]
+    if rr["form"] == "task":
+        law = (f"Law: task form of eq. (21)-(25), per unit nominal mass: "
+               f"stiffness {rr['task_stiffness']:g} 1/s^2, damping {rr['task_damping']:g} 1/s, "
+               f"muscle filter {rr['task_tau'] * 1e3:g} ms, "
+               f"null-space damping {rr['null_damping']:g} N m s/rad.")
+        pm = r.get("point_mass")
+        if pm:
+            law += (f" The 1-D point mass of the law (what an ideal DOB makes of it): "
+                    f"peak {pm['peak_speed_m_s']:.2f} m/s at {pm['peak_time_s']:.3f} s, "
+                    f"movement end {pm['movement_end_s']:.2f} s, "
+                    f"within 5 mm from {_f(pm['time_to_5mm_s'])} s.")
+    else:
+        law = (f"Law: eq. (21) as printed (joint form): C = {rr['C']}, f = {rr['f']}, k = {rr['k']:g} N/m, "
+               f"tau = {rr['tau']} s.")
+    lines = [f"# Reaching: {r['scenario_file']}", "", law, "",
              "| observer | run | peak speed (m/s) | peak time / movement time | movement end (s) | "
              "straightness | error at end (mm) | final error (mm) | within 5 mm from (s) | completed |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -272,7 +293,9 @@ def tune_cost(m: dict[str, Any], duration_s: float) -> float:
 
 def with_params(r: Reaching, *, k: float, f_wrist: float, C_arm: float, C_wrist: float,
                 tau: float) -> Reaching:
-    return replace(r, C=(C_arm,) * 4 + (C_wrist,) * 3, f=(1.0,) * 4 + (f_wrist,) * 3, k=k, tau=(tau,) * 7)
+    """The joint form (eq. 21 as printed) with the search's grouped parameters."""
+    return replace(r, form="joint", C=(C_arm,) * 4 + (C_wrist,) * 3, f=(1.0,) * 4 + (f_wrist,) * 3, k=k,
+                   tau=(tau,) * 7)
 
 
 def tune(s: Scenario, samples: int, stage: int = 1, quiet: bool = False) -> list[dict[str, Any]]:
