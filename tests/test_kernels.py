@@ -45,6 +45,34 @@ def test_external_torque_is_the_sum_of_point_jacobian_products(model: ArmModel) 
     assert (model.external_torque(q, [], np.ones(NV)) == 0.0).all()
 
 
+def test_external_torque_reuses_the_kinematics_of_update_only_at_the_same_q(model: ArmModel) -> None:
+    """After `update(q)` the Jacobians are not recomputed for tau_e at the same q; the result
+    is bit-identical to a fresh computation, and any other q (or a call in between that moves
+    the model's kinematics) recomputes them."""
+    rng = np.random.default_rng(13)
+    wrenches = [(int(link), rng.normal(0.0, 0.3, 3), rng.normal(0.0, 10.0, 3)) for link in (3, 5, 7)]
+    for rates in (False, True):
+        q, q2 = rng.uniform(-1.5, 1.5, NV), rng.uniform(-1.5, 1.5, NV)
+        model.link_poses(q2)  # kinematics elsewhere: nothing to reuse
+        fresh = model.external_torque(q, wrenches, np.zeros(NV)).copy()
+        model.update(q, rng.normal(0.0, 1.0, NV), rates=rates)
+        assert (model.external_torque(q.copy(), wrenches, np.zeros(NV)) == fresh).all()
+        model.update(q2, np.zeros(NV), rates=rates)
+        assert (model.external_torque(q, wrenches, np.zeros(NV)) == fresh).all()
+        z = np.zeros(NV)
+        for move in range(4):
+            model.update(q, z, rates=rates)
+            if move == 0:
+                model.link_poses(q2)
+            elif move == 1:
+                model.ee_position(q2)
+            elif move == 2:
+                model.inverse_dynamics(q2, z, z)
+            else:
+                model.point_jacobian(q2, 4, np.zeros(3))
+            assert (model.external_torque(q, wrenches, np.zeros(NV)) == fresh).all()
+
+
 def test_max_abs_propagates_nan_and_inf() -> None:
     assert max_abs(np.array([1.0, -3.0, 2.0])) == 3.0
     assert max_abs(np.zeros(0)) == 0.0

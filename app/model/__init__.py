@@ -85,6 +85,19 @@ def inv3_spd(A: np.ndarray) -> np.ndarray:
     return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) * r
 
 
+# the Pinocchio functions of the 1 kHz path, bound once (a module attribute lookup per call
+# is a measurable share of a sub-microsecond call)
+_jacobians = pin.computeJointJacobians
+_jacobians_rates = pin.computeJointJacobiansTimeVariation
+_frame_placements = pin.updateFramePlacements
+_frame_jacobian = pin.getFrameJacobian
+_frame_jacobian_rate = pin.getFrameJacobianTimeVariation
+_crba = pin.crba
+_minverse = pin.computeMinverse
+_gravity = pin.computeGeneralizedGravity
+_coriolis = pin.computeCoriolisMatrix
+_LWA = pin.LOCAL_WORLD_ALIGNED
+
 # (r x w)_k = r_{k+1} w_{k+2} - r_{k+2} w_{k+1}: the indices into r and into the angular
 # rows (3..5) of a 6xN frame Jacobian, first product then second, for k = 0, 1, 2
 _CROSS_R = np.array([[1, 2, 0], [2, 0, 1]]).reshape(2, 3, 1)
@@ -113,6 +126,14 @@ class ArmModel:
         self._r2 = np.zeros((2, 3, 1))
         self._w2 = np.zeros((2, 3, NV))
         self._rw = np.zeros((3, NV))
+        # views of the Data arrays the kernel reads (`data.M` etc. are views; the values
+        # returned by computeGeneralizedGravity / computeCoriolisMatrix are fresh copies)
+        self._M, self._Minv, self._g, self._C = self.data.M, self.data.Minv, self.data.g, self.data.C
+        # q (its raw bytes) at which data's joint Jacobians and frame placements are current,
+        # None when unknown: `external_torque` at that q reuses them. Every method here that
+        # runs Pinocchio at another q (or only part of the kinematics) clears it; code that
+        # runs Pinocchio on `data` itself must call `update` before `external_torque`.
+        self._kin_q: bytes | None = None
 
     @classmethod
     def from_urdf(cls, urdf: Path = ARM_URDF) -> ArmModel:
@@ -130,27 +151,31 @@ class ArmModel:
         nominal model uses one of the two Coriolis forms (Gamma x_dot as printed, or the
         exact mu_full), so the 1 kHz loop asks only for the one it uses.
         """
+        q, v = np.asarray(q, float), np.asarray(v, float)
         m, d, t = self.model, self.data, self.terms
+        self._kin_q = None  # until the kinematics below are done
         if rates:
-            pin.computeJointJacobiansTimeVariation(m, d, q, v)  # runs forwardKinematics too
+            _jacobians_rates(m, d, q, v)  # runs forwardKinematics too
         else:
-            pin.computeJointJacobians(m, d, q)
-        pin.updateFramePlacements(m, d)
-        J6 = pin.getFrameJacobian(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
-        pin.crba(m, d, q)  # upper triangle only: the kernel mirrors it
-        pin.computeMinverse(m, d, q)  # upper triangle only
-        g = pin.computeGeneralizedGravity(m, d, q)
+            _jacobians(m, d, q)
+        _frame_placements(m, d)
+        J6 = _frame_jacobian(m, d, self.ee_id, _LWA)
+        _crba(m, d, q)  # upper triangle only: the kernel mirrors it
+        _minverse(m, d, q)  # upper triangle only
+        _gravity(m, d, q)  # into data.g (self._g)
+        C = self._C
         if rates:
-            Jd6 = pin.getFrameJacobianTimeVariation(m, d, self.ee_id, pin.LOCAL_WORLD_ALIGNED)
-            C = pin.computeCoriolisMatrix(m, d, q, v)
+            Jd6 = _frame_jacobian_rate(m, d, self.ee_id, _LWA)
+            _coriolis(m, d, q, v)  # into data.C (self._C)
         else:
             Jd6, C = J6, t.C  # not read
         # the algebra of the module docstring, compiled (app.kernels): Y = M^-1 J^T,
         # Lambda, J_M+, eta, and with rates J_dot, C, mu_full / Gamma, Lambda_dot
-        det = task_terms(np.asarray(q, float), np.asarray(v, float), self._x_ee, J6, d.M, d.Minv, g,
+        det = task_terms(q, v, self._x_ee, J6, self._M, self._Minv, self._g,
                          Jd6, C, rates, gamma, mu, t.q, t.v, t.x, t.xd, t.J, t.M, t.Minv, t.g,
                          self._Y, t.Lambda, t.JMpinv, t.eta, t.Jdot, t.C, t.mu_full, t.Gamma,
                          t.Lambda_dot)
+        self._kin_q = t.q.tobytes()  # the kernel copied q (as float64) into t.q
         if not det > 0.0:
             raise np.linalg.LinAlgError(f"task-space inertia is singular (det J M^-1 J^T = {det:.3g})")
         return t
@@ -162,11 +187,13 @@ class ArmModel:
 
     # ---------------------------------------------------------------- kinematics
     def ee_position(self, q: np.ndarray) -> np.ndarray:
+        self._kin_q = None  # placements only, no Jacobians
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.ee_id].translation.copy()
 
     def link_poses(self, q: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """World (position, rotation matrix) of each link frame, link1..link7."""
+        self._kin_q = None  # placements only, no Jacobians
         pin.framesForwardKinematics(self.model, self.data, q)
         return [
             (self.data.oMf[i].translation.copy(), self.data.oMf[i].rotation.copy())
@@ -177,6 +204,7 @@ class ArmModel:
         """3x7 Jacobian of a point fixed to `link` (1..7) given in world coordinates.
 
         Expects kinematics at q to be current (call after `update` or `link_poses`)."""
+        self._kin_q = None
         pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
         return self._point_jacobian_now(link, point_world)
@@ -186,17 +214,22 @@ class ArmModel:
         """tau_e of eq. (1), the paper's sign (a load): -sum J_p(q)^T F into `out` (7,).
 
         `wrenches` are (link 1..7, point world (3,), force world (3,)); the same numbers as
-        summing `point_jacobian` products, with the kinematics at q computed once."""
+        summing `point_jacobian` products, with the kinematics at q computed once - or not
+        at all when the last `update` was at exactly this q (bit for bit): the Jacobians and
+        placements it left in `data` are the same numbers."""
         out[:] = 0.0
         if not wrenches:
             return out
         m, d = self.model, self.data
-        pin.computeJointJacobians(m, d, q)
-        pin.updateFramePlacements(m, d)
+        qb = np.asarray(q, float).tobytes()
+        if qb != self._kin_q:
+            _jacobians(m, d, q)
+            _frame_placements(m, d)
+            self._kin_q = qb
+        link_ids, link_x = self.link_ids, self._link_x
         for link, point, force in wrenches:
-            fid = self.link_ids[link - 1]
-            J6 = pin.getFrameJacobian(m, d, fid, pin.LOCAL_WORLD_ALIGNED)
-            point_wrench_torque(J6, self._link_x[link - 1], point, force, out)
+            J6 = _frame_jacobian(m, d, link_ids[link - 1], _LWA)
+            point_wrench_torque(J6, link_x[link - 1], point, force, out)
         return out
 
     def _point_jacobian_now(self, link: int, point_world: np.ndarray) -> np.ndarray:
@@ -211,5 +244,6 @@ class ArmModel:
         return np.subtract(J6[:3], np.subtract(P[0], P[1], out=self._rw))
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
+        self._kin_q = None  # rnea places the joints at q
         return pin.rnea(self.model, self.data, q, v, a).copy()
 
