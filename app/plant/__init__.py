@@ -158,12 +158,21 @@ class Plant:
         return out
 
     # ------------------------------------------------------------ stepping
-    def _read(self) -> None:
+    def _read(self, viscous: list[float] | None = None) -> None:
+        """q, v and the joint friction torque: the Coulomb motor's applied torque, plus
+        `viscous` (the viscous torque of the step, if given)."""
         states = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
-        for i, s in enumerate(states):
-            self._q[i] = s[0]
-            self._v[i] = s[1]
-            self.tau_fric[i] = s[3]
+        q, v, fric = self._q, self._v, self.tau_fric
+        if viscous is None:
+            for i, s in enumerate(states):
+                q[i] = s[0]
+                v[i] = s[1]
+                fric[i] = s[3]
+        else:
+            for i, s in enumerate(states):
+                q[i] = s[0]
+                v[i] = s[1]
+                fric[i] = s[3] + viscous[i]  # the same double sum as tau_fric += viscous
 
     @property
     def q(self) -> np.ndarray:
@@ -196,14 +205,17 @@ class Plant:
         self.wrenches.clear()
         if self.pushes:
             tick = self.tick
-            if any(p.end_tick <= tick for p in self.pushes):
-                self.pushes = [p for p in self.pushes if p.end_tick > tick]
+            expired = False
             for p in self.pushes:
-                self._apply_push(p)
+                if p.end_tick <= tick:
+                    expired = True
+                else:
+                    self._apply_push(p)
+            if expired:
+                self.pushes = [p for p in self.pushes if p.end_tick > tick]
         pb.stepSimulation(physicsClientId=c)
         self.tick += 1
-        self._read()  # stores the Coulomb (motor) torque of this step in tau_fric
-        self.tau_fric += viscous
+        self._read(viscous.tolist())  # tau_fric = the Coulomb (motor) torque of this step + viscous
         if self.obstacles:
             self._read_contacts()
 
