@@ -11,7 +11,8 @@ this module, so later processes load it instead of compiling) and called once pe
 - `regulation_torque`: the PD + null-space law of app.control.laws (eq. 12-13);
 - `point_wrench_torque`: -J_p^T F of one wrench (app.model.ArmModel.external_torque);
 - `actuator_torque`: the plant's torque limit and viscous friction (app.plant.Plant.step);
-- `max_abs`: the runtime's finiteness and joint-speed checks (app.runtime.sim).
+- `max_abs`: the runtime's finiteness and joint-speed checks (app.runtime.sim);
+- `tick_outputs`: the per-tick copies into the runtime's TickOutput, with the speed check.
 
 The arithmetic is IEEE double without reassociation (no fastmath), so results are the
 same run to run; they are not bit-identical to the numpy versions (summation order differs).
@@ -268,6 +269,24 @@ def max_abs(a: np.ndarray) -> float:
         if x > m:
             m = x
     return m
+
+
+@njit(cache=True)
+def tick_outputs(x: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray, eta: np.ndarray, q: np.ndarray,
+                 v: np.ndarray, tau: np.ndarray, o_x: np.ndarray, o_x_ref: np.ndarray, o_f_hat: np.ndarray,
+                 o_eta: np.ndarray, o_q: np.ndarray, o_v: np.ndarray, o_tau: np.ndarray) -> float:
+    """Copy the 3-vectors x, x_ref, f_hat, eta and the 7-vectors q, v, tau into the o_*
+    arrays; returns max |v_i| (NaN if any v_i is NaN), as `max_abs(v)`."""
+    for r in range(3):
+        o_x[r] = x[r]
+        o_x_ref[r] = x_ref[r]
+        o_f_hat[r] = f_hat[r]
+        o_eta[r] = eta[r]
+    for i in range(q.shape[0]):
+        o_q[i] = q[i]
+        o_v[i] = v[i]
+        o_tau[i] = tau[i]
+    return max_abs(v)
 
 
 @njit(cache=True)

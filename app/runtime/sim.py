@@ -13,7 +13,7 @@ import numpy as np
 
 from app.control.laws import ReachingLaw, RegulationLaw
 from app.control.observer import LumpedParams, TaskDOB
-from app.kernels import max_abs
+from app.kernels import max_abs, tick_outputs
 from app.model import NV, ArmModel, TaskTerms
 from app.plant import DT, Plant
 from app.scenario import Controller, Friction, Lumped, Noise, ObserverMode, Obstacle, Push, Scenario
@@ -193,28 +193,26 @@ class Simulation:
         rates = self.mode == "nonlinear"
         paper = self.dob.coriolis == "paper"  # the nominal's Coriolis form: compute only it
         t = self.model.update(q, v, rates=rates, gamma=paper, mu=not paper)
-        o.x[:] = t.x
         f_hat = t.eta if self.mode == "off" else self.dob.estimate()
         if self.task == "reaching":
             tau, f = self.reach.torque(t, f_hat)
-            o.x_ref[:] = self.reach.target
+            x_ref = self.reach.target
         else:
             tau, f = self.law.torque(t, self.x_ref, f_hat)
-            o.x_ref[:] = self.x_ref
-        o.f_hat[:] = f_hat
-        o.eta[:] = t.eta
+            x_ref = self.x_ref
         # max |tau_i| is finite exactly when every entry is (one compiled call)
         if not math.isfinite(max_abs(tau)):
             raise SimulationUnstable(self.tick_count, "the commanded torque is not finite")
         if self.mode != "off":
-            self.dob.update(f, t)
+            self.dob.update(f, t)  # (leaves f_hat, the estimate made before it, as it was)
         self._q_step[:] = plant.q
         plant.step(tau)
         self.tick_count += 1
         o.t = self.tick_count * DT
-        o.q[:] = plant.q
-        o.v[:] = plant.v
-        o.tau[:] = plant.tau_applied
+        # o.x, x_ref, f_hat, eta (of this tick's start) and o.q, v, tau (after the step) in
+        # one compiled call, which also returns max |v_i| for the speed check below
+        vmax = tick_outputs(t.x, x_ref, f_hat, t.eta, plant.q, plant.v, plant.tau_applied,
+                            o.x, o.x_ref, o.f_hat, o.eta, o.q, o.v, o.tau)
         np.dot(plant.tau_fric, t.JMpinv, out=o.f_fric)  # J_M+^T tau_fric
         np.negative(o.f_fric, out=o.f_fric)
         if plant.wrenches:
@@ -223,7 +221,6 @@ class Simulation:
         elif self.tau_ext.any():
             self.tau_ext[:] = 0.0
             o.f_ext[:] = 0.0
-        vmax = max_abs(plant.v)
         if not math.isfinite(vmax) or vmax > MAX_JOINT_SPEED:
             raise SimulationUnstable(self.tick_count, f"joint speed {vmax:.3g} rad/s exceeds "
                                                       f"{MAX_JOINT_SPEED:g} rad/s")
