@@ -40,22 +40,57 @@ def _matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
             out[i, j] = s
 
 
+# TaskTerms (app.model) keeps all its arrays in one float64 buffer, so that `task_terms`
+# takes them as one argument instead of seventeen (a compiled call costs about 50 ns per
+# array argument): each array's name and shape, in buffer order, then its offset
+TERMS_SHAPES: tuple[tuple[str, tuple[int, ...]], ...] = (
+    ("q", (NV,)), ("v", (NV,)), ("M", (NV, NV)), ("Minv", (NV, NV)), ("C", (NV, NV)), ("g", (NV,)),
+    ("x", (3,)), ("xd", (3,)), ("J", (3, NV)), ("Jdot", (3, NV)), ("Lambda", (3, 3)),
+    ("Lambda_dot", (3, 3)), ("JMpinv", (NV, 3)), ("Gamma", (3, 3)), ("eta", (3,)), ("mu_full", (3,)),
+    ("Y", (NV, 3)),  # M^-1 J^T, a work array of task_terms
+)
+TERMS_OFFSETS: dict[str, int] = {}
+TERMS_SIZE = 0
+for _name, _shape in TERMS_SHAPES:
+    TERMS_OFFSETS[_name] = TERMS_SIZE
+    TERMS_SIZE += int(np.prod(_shape))
+_T_Q, _T_V, _T_M, _T_MINV = TERMS_OFFSETS["q"], TERMS_OFFSETS["v"], TERMS_OFFSETS["M"], TERMS_OFFSETS["Minv"]
+_T_C, _T_G, _T_X, _T_XD = TERMS_OFFSETS["C"], TERMS_OFFSETS["g"], TERMS_OFFSETS["x"], TERMS_OFFSETS["xd"]
+_T_J, _T_JDOT, _T_LAM = TERMS_OFFSETS["J"], TERMS_OFFSETS["Jdot"], TERMS_OFFSETS["Lambda"]
+_T_LAMDOT, _T_JM, _T_GAMMA = TERMS_OFFSETS["Lambda_dot"], TERMS_OFFSETS["JMpinv"], TERMS_OFFSETS["Gamma"]
+_T_ETA, _T_MU, _T_Y = TERMS_OFFSETS["eta"], TERMS_OFFSETS["mu_full"], TERMS_OFFSETS["Y"]
+
+
 @njit(cache=True)
 def task_terms(q_in: np.ndarray, v_in: np.ndarray, x_in: np.ndarray, J6: np.ndarray,
                M_up: np.ndarray, Minv_up: np.ndarray, g_in: np.ndarray, Jd6: np.ndarray,
-               C_in: np.ndarray, rates: bool, gamma: bool, mu: bool,
-               q: np.ndarray, v: np.ndarray, x: np.ndarray, xd: np.ndarray, J: np.ndarray,
-               M: np.ndarray, Minv: np.ndarray, g: np.ndarray, Y: np.ndarray, Lam: np.ndarray,
-               JM: np.ndarray, eta: np.ndarray, Jdot: np.ndarray, C: np.ndarray,
-               mu_full: np.ndarray, Gamma: np.ndarray, Lambda_dot: np.ndarray) -> float:
-    """The task-space terms from Pinocchio's raw outputs, into the TaskTerms arrays.
+               C_in: np.ndarray, rates: bool, gamma: bool, mu: bool, terms: np.ndarray) -> float:
+    """The task-space terms from Pinocchio's raw outputs, into the TaskTerms buffer `terms`
+    (layout TERMS_SHAPES).
 
     `M_up`, `Minv_up`: crba / computeMinverse results (upper triangle valid, mirrored here);
     `J6`, `Jd6`: 6x7 frame Jacobian and its time variation (rows 0-2 used); `Jd6` and
     `C_in` are read only when `rates`. Returns det(J M^-1 J^T); when it is not > 0 the
     outputs after Minv are not valid (the caller raises).
     """
-    n = q.shape[0]
+    n = NV
+    q = terms[_T_Q:_T_Q + n]
+    v = terms[_T_V:_T_V + n]
+    M = terms[_T_M:_T_M + n * n].reshape((n, n))
+    Minv = terms[_T_MINV:_T_MINV + n * n].reshape((n, n))
+    C = terms[_T_C:_T_C + n * n].reshape((n, n))
+    g = terms[_T_G:_T_G + n]
+    x = terms[_T_X:_T_X + 3]
+    xd = terms[_T_XD:_T_XD + 3]
+    J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
+    Jdot = terms[_T_JDOT:_T_JDOT + 3 * n].reshape((3, n))
+    Lam = terms[_T_LAM:_T_LAM + 9].reshape((3, 3))
+    Lambda_dot = terms[_T_LAMDOT:_T_LAMDOT + 9].reshape((3, 3))
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
+    Gamma = terms[_T_GAMMA:_T_GAMMA + 9].reshape((3, 3))
+    eta = terms[_T_ETA:_T_ETA + 3]
+    mu_full = terms[_T_MU:_T_MU + 3]
+    Y = terms[_T_Y:_T_Y + 3 * n].reshape((n, 3))
     for i in range(n):
         q[i] = q_in[i]
         v[i] = v_in[i]

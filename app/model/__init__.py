@@ -30,13 +30,13 @@ A_dot = J_dot Y + Y^T J_dot^T - Y^T M_dot Y, Y = M^-1 J^T, M_dot = C + C^T.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin  # pyright: ignore[reportMissingImports]  # compiled, under a cmeel prefix, no stubs
 
-from app.kernels import point_wrench_torque, task_terms
+from app.kernels import TERMS_OFFSETS, TERMS_SHAPES, TERMS_SIZE, point_wrench_torque, task_terms
 from app.paths import ARM_URDF
 
 NV = 7  # joints
@@ -44,27 +44,39 @@ EE_FRAME = "ee"
 LINK_NAMES = tuple(f"link{i}" for i in range(1, NV + 1))
 
 
-@dataclass(slots=True)
 class TaskTerms:
     """Everything the controllers and observers need at one (q, v). Arrays are owned
-    by the ArmModel and overwritten by the next `update`; copy what you keep."""
+    by the ArmModel and overwritten by the next `update`; copy what you keep.
 
-    q: np.ndarray = field(default_factory=lambda: np.zeros(NV))
-    v: np.ndarray = field(default_factory=lambda: np.zeros(NV))
-    M: np.ndarray = field(default_factory=lambda: np.zeros((NV, NV)))
-    Minv: np.ndarray = field(default_factory=lambda: np.zeros((NV, NV)))
-    C: np.ndarray = field(default_factory=lambda: np.zeros((NV, NV)))
-    g: np.ndarray = field(default_factory=lambda: np.zeros(NV))
-    x: np.ndarray = field(default_factory=lambda: np.zeros(3))  # end-effector, world (m)
-    xd: np.ndarray = field(default_factory=lambda: np.zeros(3))  # J v (m/s)
-    J: np.ndarray = field(default_factory=lambda: np.zeros((3, NV)))
-    Jdot: np.ndarray = field(default_factory=lambda: np.zeros((3, NV)))
-    Lambda: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
-    Lambda_dot: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
-    JMpinv: np.ndarray = field(default_factory=lambda: np.zeros((NV, 3)))  # J_M+
-    Gamma: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
-    eta: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    mu_full: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    All the arrays are views of one buffer, `buf` (layout app.kernels.TERMS_SHAPES), which
+    the compiled `task_terms` fills in one call."""
+
+    __slots__ = ("C", "Gamma", "J", "JMpinv", "Jdot", "Lambda", "Lambda_dot", "M", "Minv", "buf",
+                 "eta", "g", "mu_full", "q", "v", "x", "xd")
+    q: np.ndarray
+    v: np.ndarray
+    M: np.ndarray
+    Minv: np.ndarray
+    C: np.ndarray
+    g: np.ndarray
+    x: np.ndarray  # end-effector, world (m)
+    xd: np.ndarray  # J v (m/s)
+    J: np.ndarray
+    Jdot: np.ndarray
+    Lambda: np.ndarray
+    Lambda_dot: np.ndarray
+    JMpinv: np.ndarray  # J_M+
+    Gamma: np.ndarray
+    eta: np.ndarray
+    mu_full: np.ndarray
+    buf: np.ndarray
+
+    def __init__(self) -> None:
+        self.buf = np.zeros(TERMS_SIZE)
+        for name, shape in TERMS_SHAPES:
+            if name != "Y":  # the kernel's work array
+                off = TERMS_OFFSETS[name]
+                setattr(self, name, self.buf[off:off + math.prod(shape)].reshape(shape))
 
 
 def inv3_spd(A: np.ndarray) -> np.ndarray:
@@ -117,9 +129,8 @@ class ArmModel:
         self.terms = TaskTerms()
         # Hot-path state (update runs at 1 kHz): Pinocchio's Data arrays are fixed-size,
         # so views of them stay valid; the algebra after Pinocchio is one compiled kernel
-        # (app.kernels.task_terms) writing into the TaskTerms arrays and this buffer
+        # (app.kernels.task_terms) writing into the TaskTerms buffer
         self._x_ee = self.data.oMf[self.ee_id].translation  # a view into data.oMf
-        self._Y = np.zeros((NV, 3))  # M^-1 J^T
         # point Jacobian buffers, and views of each link frame's world position
         self._link_x = tuple(self.data.oMf[i].translation for i in self.link_ids)
         self._r = np.zeros(3)
@@ -171,10 +182,8 @@ class ArmModel:
             Jd6, C = J6, t.C  # not read
         # the algebra of the module docstring, compiled (app.kernels): Y = M^-1 J^T,
         # Lambda, J_M+, eta, and with rates J_dot, C, mu_full / Gamma, Lambda_dot
-        det = task_terms(q, v, self._x_ee, J6, self._M, self._Minv, self._g,
-                         Jd6, C, rates, gamma, mu, t.q, t.v, t.x, t.xd, t.J, t.M, t.Minv, t.g,
-                         self._Y, t.Lambda, t.JMpinv, t.eta, t.Jdot, t.C, t.mu_full, t.Gamma,
-                         t.Lambda_dot)
+        det = task_terms(q, v, self._x_ee, J6, self._M, self._Minv, self._g, Jd6, C, rates, gamma, mu,
+                         t.buf)
         self._kin_q = t.q.tobytes()  # the kernel copied q (as float64) into t.q
         if not det > 0.0:
             raise np.linalg.LinAlgError(f"task-space inertia is singular (det J M^-1 J^T = {det:.3g})")
