@@ -80,7 +80,7 @@ def test_bad_scenario_exits_2(tmp_path: Path) -> None:
 def test_observers_hold_the_hand_far_better_than_off_on_canonical_scenario() -> None:
     """Behaviour: on the canonical scenario both DOBs keep the hand within a quarter of the
     deviation the PD-only baseline suffers (mean std over axes; max per axis smaller too),
-    while the pushes do move the arm (the elbow yields: joints deviate by degrees)."""
+    while the pushes do move the arm: joints 1 and 4 deviate by degrees while the hand holds."""
     s = load(SCENARIOS / "regulation.toml")
     m = {mode: regulation_metrics(simulate(s.with_observer(mode), quiet=True))
          for mode in ("off", "lumped", "nonlinear")}
@@ -89,7 +89,8 @@ def test_observers_hold_the_hand_far_better_than_off_on_canonical_scenario() -> 
         assert m[mode]["mean_std_mm"] < 0.25 * m["off"]["mean_std_mm"], (mode, m[mode]["std_mm"])
         for a in AXES:
             assert m[mode]["max_mm"][a] < m["off"]["max_mm"][a], (mode, a)
-        assert max(m[mode]["max_joint_dev_deg"].values()) > 3.0
+        q = m[mode]["max_joint_dev_deg"]
+        assert q["q1"] > 2.0 and q["q4"] > 4.0, (mode, q)  # joints 1 and 4 visibly deviate (Figs. 8, 9)
     assert max(m["off"]["max_mm"].values()) > 20.0  # the pushes are big enough to matter
 
 

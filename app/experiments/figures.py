@@ -123,6 +123,15 @@ def ee_path(traces: dict[str, Trace], target: np.ndarray, title: str, path: Path
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
     ax3.scatter(*target, color="k", marker="*")
+    # equal scale on the three axes (a cube around the paths): autoscaled axes would blow a
+    # few mm of sideways motion up to the size of the reach
+    pts = np.vstack([tr.x for tr in traces.values()] + [target[None, :]])
+    mid = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    half = 0.5 * float(np.max(pts.max(axis=0) - pts.min(axis=0))) + 1e-3
+    ax3.set_xlim(mid[0] - half, mid[0] + half)
+    ax3.set_ylim(mid[1] - half, mid[1] + half)
+    ax3.set_zlim(mid[2] - half, mid[2] + half)
+    ax3.set_box_aspect((1.0, 1.0, 1.0))
     ax3.set_xlabel("X")
     ax3.set_ylabel("Y")
     ax3.set_zlabel("Z")
