@@ -109,7 +109,8 @@ def test_round_trip(session: tuple[Path, list[dict[str, np.ndarray]]]) -> None:
     assert np.abs(rec.f_ext[60:140, 1]).max() > 1.0  # the scenario's push shows in the ground truth
     assert to_dict(rec.scenario) == to_dict(_scenario())
     assert rec.seed == 5 and rec.meta == {"test": "round trip"}
-    assert set(rec.versions) >= {"tsdob", "tsdob_git", "pybullet", "pin", "numpy", "python"}
+    assert set(rec.versions) >= {"tsdob", "tsdob_git", "pybullet", "pin", "numpy", "python",
+                                 "arm_urdf_sha256"}
     assert rec.schema_version == fmt.SCHEMA_VERSION
     names = [a.name for a in rec.actions]
     assert names[:4] == ["observer", "cutoff", "gains", "push"] and names.count("drag") == 10
@@ -149,6 +150,9 @@ def test_resim_is_bit_identical_and_sensitive(session: tuple[Path, list[dict[str
     r3 = resimulate(older)
     assert r3.version_changes["pybullet"] == ("3.2.5", rec.versions["pybullet"])
     assert "versions differ from the recording (pybullet 3.2.5 -> " in report(r3, older)
+    other_arm = replace(rec, versions={**rec.versions, "arm_urdf_sha256": "0123456789abcdef"})
+    r4 = resimulate(other_arm)
+    assert "arm_urdf_sha256 0123456789abcdef -> " in report(r4, other_arm)
 
 
 def test_recording_started_after_a_reset_resimulates_exactly(tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import functools
+import hashlib
 import json
 import platform
 import subprocess
@@ -21,7 +22,7 @@ from typing import IO, Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from app.paths import ROOT
+from app.paths import ARM_URDF, ROOT
 from app.runtime.sim import Simulation, TickOutput
 from app.scenario import Scenario, to_dict
 
@@ -43,6 +44,8 @@ def software_versions() -> dict[str, str]:
             out[name] = "unknown"
     out["python"] = platform.python_version()
     out["tsdob_git"] = _git_revision()
+    # the arm itself: a recording replays and re-simulates on today's URDF
+    out["arm_urdf_sha256"] = hashlib.sha256(ARM_URDF.read_bytes()).hexdigest()[:16]
     return out
 
 
