@@ -12,7 +12,8 @@ this module, so later processes load it instead of compiling) and called once pe
 - `point_wrench_torque`: -J_p^T F of one wrench (app.model.ArmModel.external_torque);
 - `actuator_torque`: the plant's torque limit and viscous friction (app.plant.Plant.step);
 - `max_abs`: the runtime's finiteness and joint-speed checks (app.runtime.sim);
-- `tick_outputs`: the per-tick copies into the runtime's TickOutput, with the speed check.
+- `tick_outputs`: the per-tick copies into the runtime's TickOutput, the friction's and the
+  external torque's task images, and the speed check.
 
 The arithmetic is IEEE double without reassociation (no fastmath), so results are the
 same run to run; they are not bit-identical to the numpy versions (summation order differs).
@@ -306,22 +307,61 @@ def max_abs(a: np.ndarray) -> float:
     return m
 
 
+# The plant's per-step joint arrays (app.plant.Plant) and the runtime's TickOutput arrays
+# (app.runtime.sim) live in one buffer each too, for `tick_outputs`
+PLANT_SHAPES: tuple[tuple[str, int], ...] = (("q", NV), ("v", NV), ("tau_applied", NV), ("tau_fric", NV))
+OUT_SHAPES: tuple[tuple[str, int], ...] = (
+    ("q", NV), ("v", NV), ("tau", NV), ("x", 3), ("x_ref", 3), ("f_hat", 3), ("f_ext", 3), ("eta", 3),
+    ("f_fric", 3),
+)
+
+
+def _offsets(shapes: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
+    out: dict[str, int] = {}
+    n = 0
+    for name, size in shapes:
+        out[name] = n
+        n += size
+    return out, n
+
+
+PLANT_OFFSETS, PLANT_SIZE = _offsets(PLANT_SHAPES)
+OUT_OFFSETS, OUT_SIZE = _offsets(OUT_SHAPES)
+_P_Q, _P_V, _P_TAU, _P_FRIC = (PLANT_OFFSETS[k] for k in ("q", "v", "tau_applied", "tau_fric"))
+_O_Q, _O_V, _O_TAU, _O_X, _O_XREF, _O_FHAT, _O_FEXT, _O_ETA, _O_FFRIC = (
+    OUT_OFFSETS[k] for k in ("q", "v", "tau", "x", "x_ref", "f_hat", "f_ext", "eta", "f_fric"))
+
+
 @njit(cache=True)
-def tick_outputs(x: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray, eta: np.ndarray, q: np.ndarray,
-                 v: np.ndarray, tau: np.ndarray, o_x: np.ndarray, o_x_ref: np.ndarray, o_f_hat: np.ndarray,
-                 o_eta: np.ndarray, o_q: np.ndarray, o_v: np.ndarray, o_tau: np.ndarray) -> float:
-    """Copy the 3-vectors x, x_ref, f_hat, eta and the 7-vectors q, v, tau into the o_*
-    arrays; returns max |v_i| (NaN if any v_i is NaN), as `max_abs(v)`."""
+def tick_outputs(terms: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray, plant: np.ndarray,
+                 ext: bool, tau_ext: np.ndarray, out: np.ndarray) -> float:
+    """The runtime's per-tick outputs into the TickOutput buffer `out` (layout OUT_SHAPES):
+    x, eta (from the TaskTerms buffer `terms`), x_ref, f_hat, and q, v, tau (from the plant
+    buffer, layout PLANT_SHAPES) copied; the friction's task image f_fric = -J_M+^T tau_fric;
+    f_ext = J_M+^T tau_ext if `ext`, else 0. Returns max |v_i| (NaN if any v_i is NaN), as
+    `max_abs(v)`. The two products are np.dot, the same BLAS call as numpy's `np.dot`
+    (so the same bits as the numpy code this replaced)."""
+    n = NV
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
+    fric = np.dot(plant[_P_FRIC:_P_FRIC + n], JM)
     for r in range(3):
-        o_x[r] = x[r]
-        o_x_ref[r] = x_ref[r]
-        o_f_hat[r] = f_hat[r]
-        o_eta[r] = eta[r]
-    for i in range(q.shape[0]):
-        o_q[i] = q[i]
-        o_v[i] = v[i]
-        o_tau[i] = tau[i]
-    return max_abs(v)
+        out[_O_X + r] = terms[_T_X + r]
+        out[_O_XREF + r] = x_ref[r]
+        out[_O_FHAT + r] = f_hat[r]
+        out[_O_ETA + r] = terms[_T_ETA + r]
+        out[_O_FFRIC + r] = -fric[r]
+    if ext:
+        fe = np.dot(JM.T, tau_ext)
+        for r in range(3):
+            out[_O_FEXT + r] = fe[r]
+    else:
+        for r in range(3):
+            out[_O_FEXT + r] = 0.0
+    for i in range(n):
+        out[_O_Q + i] = plant[_P_Q + i]
+        out[_O_V + i] = plant[_P_V + i]
+        out[_O_TAU + i] = plant[_P_TAU + i]
+    return max_abs(plant[_P_V:_P_V + n])
 
 
 @njit(cache=True)

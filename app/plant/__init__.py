@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from app.kernels import actuator_torque
+from app.kernels import PLANT_OFFSETS, PLANT_SIZE, actuator_torque
 from app.paths import ARM_URDF
 from app.scenario import Friction, Noise, Obstacle
 
@@ -85,10 +85,14 @@ class Plant:
         # ground truth of the last step: every external force on the arm, as
         # (link 1..7, application point world m, force on the arm world N)
         self.wrenches: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self.tau_fric = np.zeros(NV)  # friction torque applied on the joints
-        self.tau_applied = np.zeros(NV)  # actuator torque after limits
-        self._q = np.zeros(NV)
-        self._v = np.zeros(NV)
+        # q, v, tau_applied and tau_fric are views of one buffer, `state` (layout
+        # app.kernels.PLANT_SHAPES), which the runtime's compiled output kernel reads
+        self.state = np.zeros(PLANT_SIZE)
+        o = PLANT_OFFSETS
+        self.tau_fric = self.state[o["tau_fric"]:o["tau_fric"] + NV]  # friction torque applied on the joints
+        self.tau_applied = self.state[o["tau_applied"]:o["tau_applied"] + NV]  # actuator torque after limits
+        self._q = self.state[o["q"]:o["q"] + NV]
+        self._v = self.state[o["v"]:o["v"] + NV]
         self._zeros7 = [0.0] * NV
         self._viscous = np.zeros(NV)  # step buffers (1 kHz: no per-tick arrays)
         self._total = np.zeros(NV)

@@ -13,7 +13,7 @@ import numpy as np
 
 from app.control.laws import ReachingLaw, RegulationLaw
 from app.control.observer import LumpedParams, TaskDOB
-from app.kernels import max_abs, tick_outputs
+from app.kernels import OUT_OFFSETS, OUT_SHAPES, OUT_SIZE, max_abs, tick_outputs
 from app.model import NV, ArmModel, TaskTerms
 from app.plant import DT, Plant
 from app.scenario import Controller, Friction, Lumped, Noise, ObserverMode, Obstacle, Push, Scenario
@@ -51,9 +51,13 @@ class TickOutput:
 class Simulation:
     def __init__(self, scenario: Scenario) -> None:
         self.model = ArmModel.from_urdf()  # the arm is the same for every scenario
-        self.out = TickOutput(0.0, np.zeros(NV), np.zeros(NV), np.zeros(NV), np.zeros(3),
-                              np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3))
+        # the output arrays are views of one buffer (layout app.kernels.OUT_SHAPES), which
+        # the compiled tick_outputs fills in one call
+        self._out_buf = np.zeros(OUT_SIZE)
+        views = {name: self._out_buf[OUT_OFFSETS[name]:OUT_OFFSETS[name] + n] for name, n in OUT_SHAPES}
+        self.out = TickOutput(0.0, **views)
         self.tau_ext = np.zeros(NV)  # ground truth of the last step, paper sign
+        self._tau_ext_zero = True  # tau_ext is all zeros
         # true q at the start of the step: the wrenches act there (push points and contact
         # points are computed before Bullet integrates), so tau_e's Jacobians are taken there
         self._q_step = np.zeros(NV)
@@ -113,6 +117,7 @@ class Simulation:
         self.out.f_ext[:] = 0.0
         self.out.f_fric[:] = 0.0
         self.tau_ext[:] = 0.0
+        self._tau_ext_zero = True
 
     # ------------------------------------------------------------------ live changes
     def set_observer(self, mode: ObserverMode) -> None:
@@ -219,18 +224,17 @@ class Simulation:
         plant.step(tau)
         self.tick_count += 1
         o.t = self.tick_count * DT
-        # o.x, x_ref, f_hat, eta (of this tick's start) and o.q, v, tau (after the step) in
-        # one compiled call, which also returns max |v_i| for the speed check below
-        vmax = tick_outputs(t.x, x_ref, f_hat, t.eta, plant.q, plant.v, plant.tau_applied,
-                            o.x, o.x_ref, o.f_hat, o.eta, o.q, o.v, o.tau)
-        np.dot(plant.tau_fric, t.JMpinv, out=o.f_fric)  # J_M+^T tau_fric
-        np.negative(o.f_fric, out=o.f_fric)
-        if plant.wrenches:
+        ext = bool(plant.wrenches)
+        if ext:
             self._external_torque_into(plant.wrenches, self.tau_ext)
-            np.dot(t.JMpinv.T, self.tau_ext, out=o.f_ext)
-        elif self.tau_ext.any():
+            self._tau_ext_zero = False
+        elif not self._tau_ext_zero:
             self.tau_ext[:] = 0.0
-            o.f_ext[:] = 0.0
+            self._tau_ext_zero = True
+        # o.x, x_ref, f_hat, eta (of this tick's start), o.q, v, tau (after the step), f_fric
+        # = -J_M+^T tau_fric and f_ext = J_M+^T tau_ext (0 without wrenches) in one compiled
+        # call, which also returns max |v_i| for the speed check below
+        vmax = tick_outputs(t.buf, x_ref, f_hat, plant.state, ext, self.tau_ext, self._out_buf)
         if not math.isfinite(vmax) or vmax > MAX_JOINT_SPEED:
             raise SimulationUnstable(self.tick_count, f"joint speed {vmax:.3g} rad/s exceeds "
                                                       f"{MAX_JOINT_SPEED:g} rad/s")
