@@ -236,27 +236,51 @@ def dob_momentum(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndar
             h[r] = damping[r] * xd[r]
 
 
+# The discrete Q-filter's matrices (app.control.observer.DiscreteQ) packed for `dob_step`:
+# Ad (3x3, row-major), B1, B2, C (3 each)
+FILTER_SIZE = 18
+
+
 @njit(cache=True)
-def dob_step(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndarray, xd: np.ndarray,
-             Lam: np.ndarray, Lam_dot: np.ndarray, mu_full: np.ndarray, Gamma: np.ndarray,
-             Ad: np.ndarray, B1: np.ndarray, B2: np.ndarray, x: np.ndarray, f: np.ndarray,
-             p: np.ndarray, h: np.ndarray, xn: np.ndarray) -> None:
-    """xn = Ad x + B1 (f - h)^T - B2 p^T with p, h the momentum form at this state."""
-    dob_momentum(nonlinear, full, mass, damping, xd, Lam, Lam_dot, mu_full, Gamma, p, h)
+def dob_step(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndarray, terms: np.ndarray,
+             filt: np.ndarray, x: np.ndarray, f: np.ndarray, xn: np.ndarray, y: np.ndarray) -> None:
+    """xn = Ad x + B1 (f - h)^T - B2 p^T with p, h the momentum form at the state in the
+    TaskTerms buffer `terms`, and the filter's next output y = C xn (np.dot, the same BLAS
+    call as numpy's). `filt` packs Ad, B1, B2, C (FILTER_SIZE)."""
+    xd = terms[_T_XD:_T_XD + 3]
+    Lam = terms[_T_LAM:_T_LAM + 9].reshape((3, 3))
+    Lam_dot = terms[_T_LAMDOT:_T_LAMDOT + 9].reshape((3, 3))
+    Gamma = terms[_T_GAMMA:_T_GAMMA + 9].reshape((3, 3))
+    p = np.empty(3)
+    h = np.empty(3)
+    dob_momentum(nonlinear, full, mass, damping, xd, Lam, Lam_dot, terms[_T_MU:_T_MU + 3], Gamma, p, h)
+    Ad = filt[0:9].reshape((3, 3))
+    B1 = filt[9:12]
+    B2 = filt[12:15]
     for i in range(3):
         for ax in range(3):
             s = Ad[i, 0] * x[0, ax] + Ad[i, 1] * x[1, ax] + Ad[i, 2] * x[2, ax]
             xn[i, ax] = s + B1[i] * (f[ax] - h[ax]) - B2[i] * p[ax]
+    yy = np.dot(filt[15:18], xn)
+    for ax in range(3):
+        y[ax] = yy[ax]
 
 
 @njit(cache=True)
-def regulation_torque(K: np.ndarray, B: np.ndarray, x_ref: np.ndarray, x: np.ndarray, xd: np.ndarray,
-                      f_hat: np.ndarray, g: np.ndarray, v: np.ndarray, q: np.ndarray,
+def regulation_torque(K: np.ndarray, B: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray,
                       null_damping: float, null_stiffness: float, q_home: np.ndarray,
-                      J: np.ndarray, JM: np.ndarray, tau: np.ndarray, f: np.ndarray) -> None:
+                      terms: np.ndarray, tau: np.ndarray, f: np.ndarray) -> None:
     """f = K (x_ref - x) - B x_dot + f_hat; tau = J^T f + N^T tau0 with
-    tau0 = g - D_n v + K_n (q_home - q), N^T tau0 = tau0 - J^T J_M+^T tau0 (eq. 12-13)."""
-    n = tau.shape[0]
+    tau0 = g - D_n v + K_n (q_home - q), N^T tau0 = tau0 - J^T J_M+^T tau0 (eq. 12-13);
+    the state (x, x_dot, g, v, q, J, J_M+) from the TaskTerms buffer `terms`."""
+    n = NV
+    x = terms[_T_X:_T_X + 3]
+    xd = terms[_T_XD:_T_XD + 3]
+    g = terms[_T_G:_T_G + n]
+    v = terms[_T_V:_T_V + n]
+    q = terms[_T_Q:_T_Q + n]
+    J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
     for r in range(3):
         f[r] = K[r] * (x_ref[r] - x[r]) - B[r] * xd[r] + f_hat[r]
     tau0 = np.empty(n)
@@ -383,13 +407,18 @@ def actuator_torque(tau: np.ndarray, limit: float, viscous_coef: float, v: np.nd
 
 @njit(cache=True)
 def reaching_torque(C: np.ndarray, f_mus: np.ndarray, k: float, a: np.ndarray, y: np.ndarray,
-                    target: np.ndarray, dx0: float, x: np.ndarray, v: np.ndarray, g: np.ndarray,
-                    J: np.ndarray, JM: np.ndarray, f_hat: np.ndarray, y_new: np.ndarray,
-                    tau: np.ndarray, f: np.ndarray) -> float:
+                    target: np.ndarray, dx0: float, terms: np.ndarray, f_hat: np.ndarray,
+                    y_new: np.ndarray, tau: np.ndarray, f: np.ndarray) -> float:
     """One step of the reaching law (eq. 21-25, app.control.laws): returns phi, writes the
     muscle-filter state y_new = a y + (1 - a) [K_V v + k F_mus J^T dx], the torque
-    tau = J^T f_hat + N^T g - y_new, and f = J_M+^T tau."""
-    n = tau.shape[0]
+    tau = J^T f_hat + N^T g - y_new, and f = J_M+^T tau; the state (x, v, g, J, J_M+) from
+    the TaskTerms buffer `terms`."""
+    n = NV
+    x = terms[_T_X:_T_X + 3]
+    v = terms[_T_V:_T_V + n]
+    g = terms[_T_G:_T_G + n]
+    J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
     d0 = x[0] - target[0]
     d1 = x[1] - target[1]
     d2 = x[2] - target[2]
@@ -417,14 +446,20 @@ def reaching_torque(C: np.ndarray, f_mus: np.ndarray, k: float, a: np.ndarray, y
 
 @njit(cache=True)
 def reaching_task_torque(w2: float, c: float, a: float, ya: np.ndarray, target: np.ndarray, dx0: float,
-                         x: np.ndarray, xd: np.ndarray, g: np.ndarray, v: np.ndarray, J: np.ndarray,
-                         JM: np.ndarray, Mn: np.ndarray, hn: np.ndarray, f_hat: np.ndarray,
+                         terms: np.ndarray, Mn: np.ndarray, hn: np.ndarray, f_hat: np.ndarray,
                          null_damping: float, ya_new: np.ndarray, tau: np.ndarray, f: np.ndarray) -> float:
     """One step of the task-space form of the reaching law (app.control.laws): returns phi,
     writes the filtered acceleration command ya_new = a ya + (1 - a) [c sin(phi) x_dot +
     w2 cos(phi) dx], the task force f = -Mn ya_new + hn + f_hat, and the torque
-    tau = J^T f + N^T tau0 with tau0 = g - D_n v (so f = J_M+^T tau)."""
-    n = tau.shape[0]
+    tau = J^T f + N^T tau0 with tau0 = g - D_n v (so f = J_M+^T tau); the state (x, x_dot,
+    g, v, J, J_M+) from the TaskTerms buffer `terms`."""
+    n = NV
+    x = terms[_T_X:_T_X + 3]
+    xd = terms[_T_XD:_T_XD + 3]
+    g = terms[_T_G:_T_G + n]
+    v = terms[_T_V:_T_V + n]
+    J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
     d0 = x[0] - target[0]
     d1 = x[1] - target[1]
     d2 = x[2] - target[2]

@@ -78,9 +78,8 @@ class RegulationLaw:
         new arrays, computed by one compiled kernel (app.kernels.regulation_torque)."""
         tau = np.empty(7)
         f = np.empty(3)
-        regulation_torque(self.K, self.B, np.asarray(x_ref, float), t.x, t.xd, np.asarray(f_hat, float),
-                          t.g, t.v, t.q, self.null_damping, self.null_stiffness, self.q_home,
-                          t.J, t.JMpinv, tau, f)
+        regulation_torque(self.K, self.B, np.asarray(x_ref, float), np.asarray(f_hat, float),
+                          self.null_damping, self.null_stiffness, self.q_home, t.buf, tau, f)
         return tau, f
 
 
@@ -124,12 +123,11 @@ class ReachingLaw:
                 raise ValueError("the task form of the reaching law needs the nominal model (Mn, hn)")
             ya = np.empty(3)
             self.phi = reaching_task_torque(self.w2, self.c, self.a_task, self.ya, self.target, self.dx0,
-                                            t.x, t.xd, t.g, t.v, t.J, t.JMpinv, Mn, hn, fh,
-                                            self.null_damping, ya, tau, f)
+                                            t.buf, Mn, hn, fh, self.null_damping, ya, tau, f)
             self.ya = ya
             return tau, f
         y = np.empty(7)
         self.phi = reaching_torque(self.C, self.f, self.k, self.a, self.y, self.target, self.dx0,
-                                   t.x, t.v, t.g, t.J, t.JMpinv, fh, y, tau, f)
+                                   t.buf, fh, y, tau, f)
         self.y = y
         return tau, f

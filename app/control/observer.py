@@ -57,7 +57,7 @@ from typing import Literal
 import numpy as np
 from scipy import signal
 
-from app.kernels import dob_momentum, dob_step
+from app.kernels import FILTER_SIZE, dob_momentum, dob_step
 from app.model import TaskTerms
 
 NominalKind = Literal["lumped", "nonlinear"]
@@ -83,6 +83,7 @@ class DiscreteQ:
     B2: np.ndarray  # (3,)
     C: np.ndarray  # (3,)
     ss_gain: np.ndarray  # (3, 2): steady state x = ss_gain @ [u1, u2]
+    packed: np.ndarray  # (FILTER_SIZE,): Ad (row-major), B1, B2, C in one array, for the kernel
 
     @classmethod
     def design(cls, cutoff_hz: float, dt: float) -> DiscreteQ:
@@ -102,7 +103,10 @@ class DiscreteQ:
         zoh = signal.cont2discrete((A, B, C, np.zeros((1, 2))), dt, method="zoh")
         Ad, Bd, Cd = (np.asarray(zoh[i], float) for i in range(3))  # type: ignore[index]
         ss = np.linalg.solve(np.eye(3) - Ad, Bd)
-        return cls(cutoff_hz, dt, Ad, Bd[:, 0].copy(), Bd[:, 1].copy(), Cd[0].copy(), ss)
+        B1, B2, C1 = Bd[:, 0].copy(), Bd[:, 1].copy(), Cd[0].copy()
+        packed = np.concatenate([Ad.ravel(), B1, B2, C1])
+        assert packed.shape == (FILTER_SIZE,)
+        return cls(cutoff_hz, dt, Ad, B1, B2, C1, ss, packed)
 
     def frequency_response(self, f_hz: np.ndarray) -> np.ndarray:
         """Discrete Q(e^{jwT}) at the given frequencies (the filter as implemented)."""
@@ -136,7 +140,10 @@ class TaskDOB:
         self.x = np.zeros((3, AXES))  # filter states, one column per axis
         self._p = np.zeros(AXES)
         self._h = np.zeros(AXES)
+        # the filter output C x: `_y` for the current x, `_y_next` the buffer the next update
+        # writes (so the array `estimate` returned stays as it was across that update)
         self._y = np.zeros(AXES)
+        self._y_next = np.zeros(AXES)
 
     # ---------------------------------------------------------------- nominal model
     def momentum(self, t: TaskTerms, out_p: np.ndarray, out_h: np.ndarray) -> None:
@@ -167,25 +174,29 @@ class TaskDOB:
 
     # ---------------------------------------------------------------- filter
     def estimate(self) -> np.ndarray:
-        """f_hat_d (3,) N, world axes."""
-        np.dot(self.q.C, self.x, out=self._y)
+        """f_hat_d (3,) N, world axes: C x, computed when x was set (`update`, `reset`). The
+        array is the observer's; it keeps its values until the update after next."""
         return self._y
 
     def update(self, f: np.ndarray, t: TaskTerms) -> None:
         """Feed the commanded task force f (3,) applied from this tick, and the state."""
         q = self.q
-        # x <- Ad x + B1 (f - h)^T - B2 p^T, with p and h the momentum form at `t`, in one
-        # compiled kernel (app.kernels); x is a new array each tick (callers may hold the old)
+        # x <- Ad x + B1 (f - h)^T - B2 p^T, with p and h the momentum form at `t`, and the
+        # next output C x, in one compiled kernel (app.kernels); x is a new array each tick
+        # (callers may hold the old)
         xn = np.empty((3, AXES))
+        y = self._y_next
         dob_step(self.kind != "lumped", self.coriolis == "full", self.lumped.mass, self.lumped.damping,
-                 t.xd, t.Lambda, t.Lambda_dot, t.mu_full, t.Gamma, q.Ad, q.B1, q.B2, self.x,
-                 np.asarray(f, float), self._p, self._h, xn)
+                 t.buf, q.packed, self.x, np.asarray(f, float), xn, y)
         self.x = xn
+        self._y_next = self._y
+        self._y = y
 
     def reset(self, y: np.ndarray, t: TaskTerms) -> None:
         """Steady state with output `y` (3,) and the current model's momentum at `t`."""
         self.momentum(t, self._p, self._h)
         self.x = self.q.ss_gain[:, :1] * y[None, :] - self.q.ss_gain[:, 1:] * self._p[None, :]
+        np.dot(self.q.C, self.x, out=self._y)
         # the steady state for a constant u1 = y has output C ss1 y = y (DC gain 1)
 
     def retune(self, t: TaskTerms, *, cutoff_hz: float | None = None, kind: NominalKind | None = None,
