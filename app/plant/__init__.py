@@ -226,6 +226,13 @@ class Plant:
     def _apply_push(self, p: PushForce) -> None:
         c = self.client
         li = self.link_index[p.link]
+        # computeForwardKinematics=True is load-bearing, not only for the pose it returns:
+        # Bullet's cached link transforms lag one step (they hold the pose at the q the last
+        # step started from), and applyExternalForce turns the world point into a torque arm
+        # with them; the forward kinematics here brings them to the current q. (Placing the
+        # point with Pinocchio's link pose instead, without this call, was tried: the force
+        # then acts about the previous step's COM, and the ground truth misses it by ~3e-5
+        # N m, tests/test_plant.py.)
         state = pb.getLinkState(self.robot, li, computeForwardKinematics=True, physicsClientId=c)
         (px, py, pz), (x, y, z, w) = state[4], state[5]  # URDF link frame in world, xyzw
         # point_world = pos + R(quat) point, per component in Python floats (a handful of
