@@ -333,7 +333,8 @@ def max_abs(a: np.ndarray) -> float:
 
 # The plant's per-step joint arrays (app.plant.Plant) and the runtime's TickOutput arrays
 # (app.runtime.sim) live in one buffer each too, for `tick_outputs`
-PLANT_SHAPES: tuple[tuple[str, int], ...] = (("q", NV), ("v", NV), ("tau_applied", NV), ("tau_fric", NV))
+PLANT_SHAPES: tuple[tuple[str, int], ...] = (("q", NV), ("v", NV), ("tau_applied", NV), ("tau_fric", NV),
+                                             ("viscous", NV), ("total", NV))
 OUT_SHAPES: tuple[tuple[str, int], ...] = (
     ("q", NV), ("v", NV), ("tau", NV), ("x", 3), ("x_ref", 3), ("f_hat", 3), ("f_ext", 3), ("eta", 3),
     ("f_fric", 3),
@@ -351,7 +352,8 @@ def _offsets(shapes: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
 
 PLANT_OFFSETS, PLANT_SIZE = _offsets(PLANT_SHAPES)
 OUT_OFFSETS, OUT_SIZE = _offsets(OUT_SHAPES)
-_P_Q, _P_V, _P_TAU, _P_FRIC = (PLANT_OFFSETS[k] for k in ("q", "v", "tau_applied", "tau_fric"))
+_P_Q, _P_V, _P_TAU, _P_FRIC, _P_VISC, _P_TOTAL = (
+    PLANT_OFFSETS[k] for k in ("q", "v", "tau_applied", "tau_fric", "viscous", "total"))
 _O_Q, _O_V, _O_TAU, _O_X, _O_XREF, _O_FHAT, _O_FEXT, _O_ETA, _O_FFRIC = (
     OUT_OFFSETS[k] for k in ("q", "v", "tau", "x", "x_ref", "f_hat", "f_ext", "eta", "f_fric"))
 
@@ -389,11 +391,15 @@ def tick_outputs(terms: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray, plant:
 
 
 @njit(cache=True)
-def actuator_torque(tau: np.ndarray, limit: float, viscous_coef: float, v: np.ndarray,
-                    tau_applied: np.ndarray, viscous: np.ndarray, total: np.ndarray) -> None:
+def actuator_torque(tau: np.ndarray, limit: float, viscous_coef: float, plant: np.ndarray) -> None:
     """tau_applied = tau clipped to +-limit (no clipping if limit <= 0; NaN passes through),
-    viscous = -b v, total = tau_applied + viscous: the plant's per-step joint torque."""
-    for i in range(tau.shape[0]):
+    viscous = -b v, total = tau_applied + viscous: the plant's per-step joint torque, in
+    (and v from) the plant buffer (layout PLANT_SHAPES)."""
+    v = plant[_P_V:_P_V + NV]
+    tau_applied = plant[_P_TAU:_P_TAU + NV]
+    viscous = plant[_P_VISC:_P_VISC + NV]
+    total = plant[_P_TOTAL:_P_TOTAL + NV]
+    for i in range(NV):
         x = tau[i]
         if limit > 0.0:
             if x > limit:

@@ -94,8 +94,9 @@ class Plant:
         self._q = self.state[o["q"]:o["q"] + NV]
         self._v = self.state[o["v"]:o["v"] + NV]
         self._zeros7 = [0.0] * NV
-        self._viscous = np.zeros(NV)  # step buffers (1 kHz: no per-tick arrays)
-        self._total = np.zeros(NV)
+        # step buffers (1 kHz: no per-tick arrays), in `state` too
+        self._viscous = self.state[o["viscous"]:o["viscous"] + NV]
+        self._total = self.state[o["total"]:o["total"] + NV]
         self.set_friction(friction)
 
     # ------------------------------------------------------------ configuration
@@ -188,8 +189,15 @@ class Plant:
         """True joint velocities (7,), rad/s (a view; copy to keep)."""
         return self._v
 
-    def measure(self) -> tuple[np.ndarray, np.ndarray]:
-        """What the joint sensors report: true state plus the seeded noise zeta."""
+    def measure(self, copy: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """What the joint sensors report: true state plus the seeded noise zeta.
+
+        New arrays; with `copy=False` and the noise off, the true state's own arrays
+        (views, overwritten by the next step) - the runtime's per-tick call, which uses
+        them before stepping."""
+        noise = self.noise
+        if not copy and noise.q_std <= 0.0 and noise.v_std <= 0.0:
+            return self._q, self._v
         q, v = self._q.copy(), self._v.copy()
         if self.noise.q_std > 0.0:
             q += self.rng.normal(0.0, self.noise.q_std, NV)
@@ -203,7 +211,7 @@ class Plant:
         # tau_applied = tau within the torque limit (if any), total = tau_applied - b v
         viscous, total = self._viscous, self._total
         actuator_torque(np.asarray(tau, float), float(self.torque_limit), float(self.friction.viscous),
-                        self._v, self.tau_applied, viscous, total)
+                        self.state)
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
                                      forces=total.tolist(), physicsClientId=c)
         self.wrenches.clear()

@@ -198,7 +198,7 @@ class Simulation:
         if self._events:
             self._fire_events()
         plant, o = self.plant, self.out
-        q, v = plant.measure()
+        q, v = plant.measure(copy=False)  # (used before the step only)
         rates = self.mode == "nonlinear"
         paper = self.dob.coriolis == "paper"  # the nominal's Coriolis form: compute only it
         t = self.model.update(q, v, rates=rates, gamma=paper, mu=not paper)
@@ -220,7 +220,8 @@ class Simulation:
             raise SimulationUnstable(self.tick_count, "the commanded torque is not finite")
         if self.mode != "off":
             self.dob.update(f, t)  # (leaves f_hat, the estimate made before it, as it was)
-        self._q_step[:] = plant.q
+        if plant.pushes or plant.obstacles:  # the only sources of wrenches
+            self._q_step[:] = plant.q
         plant.step(tau)
         self.tick_count += 1
         o.t = self.tick_count * DT
