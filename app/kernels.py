@@ -12,7 +12,8 @@ this module, so later processes load it instead of compiling) and called once pe
 - `point_wrench_torque`: -J_p^T F of one wrench (app.model.ArmModel.external_torque);
 - `actuator_torque`: the plant's torque limit and viscous friction (app.plant.Plant.step);
 - `max_abs`: the runtime's finiteness and joint-speed checks (app.runtime.sim);
-- `tick_outputs`: the per-tick copies into the runtime's TickOutput, with the speed check.
+- `tick_outputs`: the per-tick copies into the runtime's TickOutput, the friction's and the
+  external torque's task images, and the speed check.
 
 The arithmetic is IEEE double without reassociation (no fastmath), so results are the
 same run to run; they are not bit-identical to the numpy versions (summation order differs).
@@ -235,27 +236,51 @@ def dob_momentum(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndar
             h[r] = damping[r] * xd[r]
 
 
+# The discrete Q-filter's matrices (app.control.observer.DiscreteQ) packed for `dob_step`:
+# Ad (3x3, row-major), B1, B2, C (3 each)
+FILTER_SIZE = 18
+
+
 @njit(cache=True)
-def dob_step(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndarray, xd: np.ndarray,
-             Lam: np.ndarray, Lam_dot: np.ndarray, mu_full: np.ndarray, Gamma: np.ndarray,
-             Ad: np.ndarray, B1: np.ndarray, B2: np.ndarray, x: np.ndarray, f: np.ndarray,
-             p: np.ndarray, h: np.ndarray, xn: np.ndarray) -> None:
-    """xn = Ad x + B1 (f - h)^T - B2 p^T with p, h the momentum form at this state."""
-    dob_momentum(nonlinear, full, mass, damping, xd, Lam, Lam_dot, mu_full, Gamma, p, h)
+def dob_step(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndarray, terms: np.ndarray,
+             filt: np.ndarray, x: np.ndarray, f: np.ndarray, xn: np.ndarray, y: np.ndarray) -> None:
+    """xn = Ad x + B1 (f - h)^T - B2 p^T with p, h the momentum form at the state in the
+    TaskTerms buffer `terms`, and the filter's next output y = C xn (np.dot, the same BLAS
+    call as numpy's). `filt` packs Ad, B1, B2, C (FILTER_SIZE)."""
+    xd = terms[_T_XD:_T_XD + 3]
+    Lam = terms[_T_LAM:_T_LAM + 9].reshape((3, 3))
+    Lam_dot = terms[_T_LAMDOT:_T_LAMDOT + 9].reshape((3, 3))
+    Gamma = terms[_T_GAMMA:_T_GAMMA + 9].reshape((3, 3))
+    p = np.empty(3)
+    h = np.empty(3)
+    dob_momentum(nonlinear, full, mass, damping, xd, Lam, Lam_dot, terms[_T_MU:_T_MU + 3], Gamma, p, h)
+    Ad = filt[0:9].reshape((3, 3))
+    B1 = filt[9:12]
+    B2 = filt[12:15]
     for i in range(3):
         for ax in range(3):
             s = Ad[i, 0] * x[0, ax] + Ad[i, 1] * x[1, ax] + Ad[i, 2] * x[2, ax]
             xn[i, ax] = s + B1[i] * (f[ax] - h[ax]) - B2[i] * p[ax]
+    yy = np.dot(filt[15:18], xn)
+    for ax in range(3):
+        y[ax] = yy[ax]
 
 
 @njit(cache=True)
-def regulation_torque(K: np.ndarray, B: np.ndarray, x_ref: np.ndarray, x: np.ndarray, xd: np.ndarray,
-                      f_hat: np.ndarray, g: np.ndarray, v: np.ndarray, q: np.ndarray,
+def regulation_torque(K: np.ndarray, B: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray,
                       null_damping: float, null_stiffness: float, q_home: np.ndarray,
-                      J: np.ndarray, JM: np.ndarray, tau: np.ndarray, f: np.ndarray) -> None:
+                      terms: np.ndarray, tau: np.ndarray, f: np.ndarray) -> None:
     """f = K (x_ref - x) - B x_dot + f_hat; tau = J^T f + N^T tau0 with
-    tau0 = g - D_n v + K_n (q_home - q), N^T tau0 = tau0 - J^T J_M+^T tau0 (eq. 12-13)."""
-    n = tau.shape[0]
+    tau0 = g - D_n v + K_n (q_home - q), N^T tau0 = tau0 - J^T J_M+^T tau0 (eq. 12-13);
+    the state (x, x_dot, g, v, q, J, J_M+) from the TaskTerms buffer `terms`."""
+    n = NV
+    x = terms[_T_X:_T_X + 3]
+    xd = terms[_T_XD:_T_XD + 3]
+    g = terms[_T_G:_T_G + n]
+    v = terms[_T_V:_T_V + n]
+    q = terms[_T_Q:_T_Q + n]
+    J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
     for r in range(3):
         f[r] = K[r] * (x_ref[r] - x[r]) - B[r] * xd[r] + f_hat[r]
     tau0 = np.empty(n)
@@ -306,30 +331,75 @@ def max_abs(a: np.ndarray) -> float:
     return m
 
 
+# The plant's per-step joint arrays (app.plant.Plant) and the runtime's TickOutput arrays
+# (app.runtime.sim) live in one buffer each too, for `tick_outputs`
+PLANT_SHAPES: tuple[tuple[str, int], ...] = (("q", NV), ("v", NV), ("tau_applied", NV), ("tau_fric", NV),
+                                             ("viscous", NV), ("total", NV))
+OUT_SHAPES: tuple[tuple[str, int], ...] = (
+    ("q", NV), ("v", NV), ("tau", NV), ("x", 3), ("x_ref", 3), ("f_hat", 3), ("f_ext", 3), ("eta", 3),
+    ("f_fric", 3),
+)
+
+
+def _offsets(shapes: tuple[tuple[str, int], ...]) -> tuple[dict[str, int], int]:
+    out: dict[str, int] = {}
+    n = 0
+    for name, size in shapes:
+        out[name] = n
+        n += size
+    return out, n
+
+
+PLANT_OFFSETS, PLANT_SIZE = _offsets(PLANT_SHAPES)
+OUT_OFFSETS, OUT_SIZE = _offsets(OUT_SHAPES)
+_P_Q, _P_V, _P_TAU, _P_FRIC, _P_VISC, _P_TOTAL = (
+    PLANT_OFFSETS[k] for k in ("q", "v", "tau_applied", "tau_fric", "viscous", "total"))
+_O_Q, _O_V, _O_TAU, _O_X, _O_XREF, _O_FHAT, _O_FEXT, _O_ETA, _O_FFRIC = (
+    OUT_OFFSETS[k] for k in ("q", "v", "tau", "x", "x_ref", "f_hat", "f_ext", "eta", "f_fric"))
+
+
 @njit(cache=True)
-def tick_outputs(x: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray, eta: np.ndarray, q: np.ndarray,
-                 v: np.ndarray, tau: np.ndarray, o_x: np.ndarray, o_x_ref: np.ndarray, o_f_hat: np.ndarray,
-                 o_eta: np.ndarray, o_q: np.ndarray, o_v: np.ndarray, o_tau: np.ndarray) -> float:
-    """Copy the 3-vectors x, x_ref, f_hat, eta and the 7-vectors q, v, tau into the o_*
-    arrays; returns max |v_i| (NaN if any v_i is NaN), as `max_abs(v)`."""
+def tick_outputs(terms: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray, plant: np.ndarray,
+                 ext: bool, tau_ext: np.ndarray, out: np.ndarray) -> float:
+    """The runtime's per-tick outputs into the TickOutput buffer `out` (layout OUT_SHAPES):
+    x, eta (from the TaskTerms buffer `terms`), x_ref, f_hat, and q, v, tau (from the plant
+    buffer, layout PLANT_SHAPES) copied; the friction's task image f_fric = -J_M+^T tau_fric;
+    f_ext = J_M+^T tau_ext if `ext`, else 0. Returns max |v_i| (NaN if any v_i is NaN), as
+    `max_abs(v)`. The two products are np.dot, the same BLAS call as numpy's `np.dot`
+    (so the same bits as the numpy code this replaced)."""
+    n = NV
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
+    fric = np.dot(plant[_P_FRIC:_P_FRIC + n], JM)
     for r in range(3):
-        o_x[r] = x[r]
-        o_x_ref[r] = x_ref[r]
-        o_f_hat[r] = f_hat[r]
-        o_eta[r] = eta[r]
-    for i in range(q.shape[0]):
-        o_q[i] = q[i]
-        o_v[i] = v[i]
-        o_tau[i] = tau[i]
-    return max_abs(v)
+        out[_O_X + r] = terms[_T_X + r]
+        out[_O_XREF + r] = x_ref[r]
+        out[_O_FHAT + r] = f_hat[r]
+        out[_O_ETA + r] = terms[_T_ETA + r]
+        out[_O_FFRIC + r] = -fric[r]
+    if ext:
+        fe = np.dot(JM.T, tau_ext)
+        for r in range(3):
+            out[_O_FEXT + r] = fe[r]
+    else:
+        for r in range(3):
+            out[_O_FEXT + r] = 0.0
+    for i in range(n):
+        out[_O_Q + i] = plant[_P_Q + i]
+        out[_O_V + i] = plant[_P_V + i]
+        out[_O_TAU + i] = plant[_P_TAU + i]
+    return max_abs(plant[_P_V:_P_V + n])
 
 
 @njit(cache=True)
-def actuator_torque(tau: np.ndarray, limit: float, viscous_coef: float, v: np.ndarray,
-                    tau_applied: np.ndarray, viscous: np.ndarray, total: np.ndarray) -> None:
+def actuator_torque(tau: np.ndarray, limit: float, viscous_coef: float, plant: np.ndarray) -> None:
     """tau_applied = tau clipped to +-limit (no clipping if limit <= 0; NaN passes through),
-    viscous = -b v, total = tau_applied + viscous: the plant's per-step joint torque."""
-    for i in range(tau.shape[0]):
+    viscous = -b v, total = tau_applied + viscous: the plant's per-step joint torque, in
+    (and v from) the plant buffer (layout PLANT_SHAPES)."""
+    v = plant[_P_V:_P_V + NV]
+    tau_applied = plant[_P_TAU:_P_TAU + NV]
+    viscous = plant[_P_VISC:_P_VISC + NV]
+    total = plant[_P_TOTAL:_P_TOTAL + NV]
+    for i in range(NV):
         x = tau[i]
         if limit > 0.0:
             if x > limit:
@@ -343,13 +413,18 @@ def actuator_torque(tau: np.ndarray, limit: float, viscous_coef: float, v: np.nd
 
 @njit(cache=True)
 def reaching_torque(C: np.ndarray, f_mus: np.ndarray, k: float, a: np.ndarray, y: np.ndarray,
-                    target: np.ndarray, dx0: float, x: np.ndarray, v: np.ndarray, g: np.ndarray,
-                    J: np.ndarray, JM: np.ndarray, f_hat: np.ndarray, y_new: np.ndarray,
-                    tau: np.ndarray, f: np.ndarray) -> float:
+                    target: np.ndarray, dx0: float, terms: np.ndarray, f_hat: np.ndarray,
+                    y_new: np.ndarray, tau: np.ndarray, f: np.ndarray) -> float:
     """One step of the reaching law (eq. 21-25, app.control.laws): returns phi, writes the
     muscle-filter state y_new = a y + (1 - a) [K_V v + k F_mus J^T dx], the torque
-    tau = J^T f_hat + N^T g - y_new, and f = J_M+^T tau."""
-    n = tau.shape[0]
+    tau = J^T f_hat + N^T g - y_new, and f = J_M+^T tau; the state (x, v, g, J, J_M+) from
+    the TaskTerms buffer `terms`."""
+    n = NV
+    x = terms[_T_X:_T_X + 3]
+    v = terms[_T_V:_T_V + n]
+    g = terms[_T_G:_T_G + n]
+    J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
     d0 = x[0] - target[0]
     d1 = x[1] - target[1]
     d2 = x[2] - target[2]
@@ -377,14 +452,20 @@ def reaching_torque(C: np.ndarray, f_mus: np.ndarray, k: float, a: np.ndarray, y
 
 @njit(cache=True)
 def reaching_task_torque(w2: float, c: float, a: float, ya: np.ndarray, target: np.ndarray, dx0: float,
-                         x: np.ndarray, xd: np.ndarray, g: np.ndarray, v: np.ndarray, J: np.ndarray,
-                         JM: np.ndarray, Mn: np.ndarray, hn: np.ndarray, f_hat: np.ndarray,
+                         terms: np.ndarray, Mn: np.ndarray, hn: np.ndarray, f_hat: np.ndarray,
                          null_damping: float, ya_new: np.ndarray, tau: np.ndarray, f: np.ndarray) -> float:
     """One step of the task-space form of the reaching law (app.control.laws): returns phi,
     writes the filtered acceleration command ya_new = a ya + (1 - a) [c sin(phi) x_dot +
     w2 cos(phi) dx], the task force f = -Mn ya_new + hn + f_hat, and the torque
-    tau = J^T f + N^T tau0 with tau0 = g - D_n v (so f = J_M+^T tau)."""
-    n = tau.shape[0]
+    tau = J^T f + N^T tau0 with tau0 = g - D_n v (so f = J_M+^T tau); the state (x, x_dot,
+    g, v, J, J_M+) from the TaskTerms buffer `terms`."""
+    n = NV
+    x = terms[_T_X:_T_X + 3]
+    xd = terms[_T_XD:_T_XD + 3]
+    g = terms[_T_G:_T_G + n]
+    v = terms[_T_V:_T_V + n]
+    J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
+    JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
     d0 = x[0] - target[0]
     d1 = x[1] - target[1]
     d2 = x[2] - target[2]

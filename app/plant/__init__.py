@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from app.kernels import actuator_torque
+from app.kernels import PLANT_OFFSETS, PLANT_SIZE, actuator_torque
 from app.paths import ARM_URDF
 from app.scenario import Friction, Noise, Obstacle
 
@@ -85,13 +85,18 @@ class Plant:
         # ground truth of the last step: every external force on the arm, as
         # (link 1..7, application point world m, force on the arm world N)
         self.wrenches: list[tuple[int, np.ndarray, np.ndarray]] = []
-        self.tau_fric = np.zeros(NV)  # friction torque applied on the joints
-        self.tau_applied = np.zeros(NV)  # actuator torque after limits
-        self._q = np.zeros(NV)
-        self._v = np.zeros(NV)
+        # q, v, tau_applied and tau_fric are views of one buffer, `state` (layout
+        # app.kernels.PLANT_SHAPES), which the runtime's compiled output kernel reads
+        self.state = np.zeros(PLANT_SIZE)
+        o = PLANT_OFFSETS
+        self.tau_fric = self.state[o["tau_fric"]:o["tau_fric"] + NV]  # friction torque applied on the joints
+        self.tau_applied = self.state[o["tau_applied"]:o["tau_applied"] + NV]  # actuator torque after limits
+        self._q = self.state[o["q"]:o["q"] + NV]
+        self._v = self.state[o["v"]:o["v"] + NV]
         self._zeros7 = [0.0] * NV
-        self._viscous = np.zeros(NV)  # step buffers (1 kHz: no per-tick arrays)
-        self._total = np.zeros(NV)
+        # step buffers (1 kHz: no per-tick arrays), in `state` too
+        self._viscous = self.state[o["viscous"]:o["viscous"] + NV]
+        self._total = self.state[o["total"]:o["total"] + NV]
         self.set_friction(friction)
 
     # ------------------------------------------------------------ configuration
@@ -184,8 +189,15 @@ class Plant:
         """True joint velocities (7,), rad/s (a view; copy to keep)."""
         return self._v
 
-    def measure(self) -> tuple[np.ndarray, np.ndarray]:
-        """What the joint sensors report: true state plus the seeded noise zeta."""
+    def measure(self, copy: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """What the joint sensors report: true state plus the seeded noise zeta.
+
+        New arrays; with `copy=False` and the noise off, the true state's own arrays
+        (views, overwritten by the next step) - the runtime's per-tick call, which uses
+        them before stepping."""
+        noise = self.noise
+        if not copy and noise.q_std <= 0.0 and noise.v_std <= 0.0:
+            return self._q, self._v
         q, v = self._q.copy(), self._v.copy()
         if self.noise.q_std > 0.0:
             q += self.rng.normal(0.0, self.noise.q_std, NV)
@@ -199,7 +211,7 @@ class Plant:
         # tau_applied = tau within the torque limit (if any), total = tau_applied - b v
         viscous, total = self._viscous, self._total
         actuator_torque(np.asarray(tau, float), float(self.torque_limit), float(self.friction.viscous),
-                        self._v, self.tau_applied, viscous, total)
+                        self.state)
         pb.setJointMotorControlArray(self.robot, self.joints, pb.TORQUE_CONTROL,
                                      forces=total.tolist(), physicsClientId=c)
         self.wrenches.clear()
@@ -222,6 +234,13 @@ class Plant:
     def _apply_push(self, p: PushForce) -> None:
         c = self.client
         li = self.link_index[p.link]
+        # computeForwardKinematics=True is load-bearing, not only for the pose it returns:
+        # Bullet's cached link transforms lag one step (they hold the pose at the q the last
+        # step started from), and applyExternalForce turns the world point into a torque arm
+        # with them; the forward kinematics here brings them to the current q. (Placing the
+        # point with Pinocchio's link pose instead, without this call, was tried: the force
+        # then acts about the previous step's COM, and the ground truth misses it by ~3e-5
+        # N m, tests/test_plant.py.)
         state = pb.getLinkState(self.robot, li, computeForwardKinematics=True, physicsClientId=c)
         (px, py, pz), (x, y, z, w) = state[4], state[5]  # URDF link frame in world, xyzw
         # point_world = pos + R(quat) point, per component in Python floats (a handful of
