@@ -267,6 +267,30 @@ def dob_step(nonlinear: bool, full: bool, mass: np.ndarray, damping: np.ndarray,
 
 
 @njit(cache=True)
+def _task_plus_null(f: np.ndarray, tau0: np.ndarray, J: np.ndarray, JM: np.ndarray, tau: np.ndarray) -> None:
+    """tau = J^T f + N^T tau0 = tau0 + J^T (f - J_M+^T tau0) (eq. 12-13), so J_M+^T tau = f."""
+    n = tau.shape[0]
+    w = np.empty(3)
+    for r in range(3):
+        s = 0.0
+        for k in range(n):
+            s += JM[k, r] * tau0[k]
+        w[r] = f[r] - s
+    for i in range(n):
+        tau[i] = tau0[i] + (J[0, i] * w[0] + J[1, i] * w[1] + J[2, i] * w[2])
+
+
+@njit(cache=True)
+def _reach_progress(x: np.ndarray, target: np.ndarray, dx0: float) -> tuple[float, float, float, float]:
+    """(dx = x - target, and phi = clip(pi (|dx0| - |dx|) / (2 |dx0|), 0, pi/2)) of eq. (23), (25)."""
+    d0 = x[0] - target[0]
+    d1 = x[1] - target[1]
+    d2 = x[2] - target[2]
+    r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return d0, d1, d2, min(max(np.pi * (dx0 - r) / (2.0 * dx0), 0.0), 0.5 * np.pi)
+
+
+@njit(cache=True)
 def regulation_torque(K: np.ndarray, B: np.ndarray, x_ref: np.ndarray, f_hat: np.ndarray,
                       null_damping: float, null_stiffness: float, q_home: np.ndarray,
                       terms: np.ndarray, tau: np.ndarray, f: np.ndarray) -> None:
@@ -289,14 +313,7 @@ def regulation_torque(K: np.ndarray, B: np.ndarray, x_ref: np.ndarray, f_hat: np
         if null_stiffness != 0.0:
             t0 += null_stiffness * (q_home[i] - q[i])
         tau0[i] = t0
-    w = np.empty(3)
-    for r in range(3):
-        s = 0.0
-        for k in range(n):
-            s += JM[k, r] * tau0[k]
-        w[r] = f[r] - s
-    for i in range(n):
-        tau[i] = tau0[i] + (J[0, i] * w[0] + J[1, i] * w[1] + J[2, i] * w[2])
+    _task_plus_null(f, tau0, J, JM, tau)
 
 
 @njit(cache=True)
@@ -425,11 +442,7 @@ def reaching_torque(C: np.ndarray, f_mus: np.ndarray, k: float, a: np.ndarray, y
     g = terms[_T_G:_T_G + n]
     J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
     JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
-    d0 = x[0] - target[0]
-    d1 = x[1] - target[1]
-    d2 = x[2] - target[2]
-    r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    phi = min(max(np.pi * (dx0 - r) / (2.0 * dx0), 0.0), 0.5 * np.pi)
+    d0, d1, d2, phi = _reach_progress(x, target, dx0)
     s = np.sin(phi)
     c = np.cos(phi)
     w = np.empty(3)
@@ -466,11 +479,7 @@ def reaching_task_torque(w2: float, c: float, a: float, ya: np.ndarray, target: 
     v = terms[_T_V:_T_V + n]
     J = terms[_T_J:_T_J + 3 * n].reshape((3, n))
     JM = terms[_T_JM:_T_JM + 3 * n].reshape((n, 3))
-    d0 = x[0] - target[0]
-    d1 = x[1] - target[1]
-    d2 = x[2] - target[2]
-    r = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    phi = min(max(np.pi * (dx0 - r) / (2.0 * dx0), 0.0), 0.5 * np.pi)
+    d0, d1, d2, phi = _reach_progress(x, target, dx0)
     s = c * np.sin(phi)
     k = w2 * np.cos(phi)
     ya_new[0] = a * ya[0] + (1.0 - a) * (s * xd[0] + k * d0)
@@ -481,12 +490,5 @@ def reaching_task_torque(w2: float, c: float, a: float, ya: np.ndarray, target: 
     tau0 = np.empty(n)
     for i in range(n):
         tau0[i] = g[i] - null_damping * v[i]
-    w = np.empty(3)
-    for rr in range(3):
-        acc = 0.0
-        for i in range(n):
-            acc += JM[i, rr] * tau0[i]
-        w[rr] = f[rr] - acc
-    for i in range(n):
-        tau[i] = tau0[i] + (J[0, i] * w[0] + J[1, i] * w[1] + J[2, i] * w[2])
+    _task_plus_null(f, tau0, J, JM, tau)
     return phi

@@ -4,7 +4,7 @@
     .venv/bin/python scripts/traj_hash.py [--json PATH]
 
 Runs scenarios/regulation.toml (off, lumped, nonlinear), scenarios/reaching.toml (lumped,
-nonlinear) and noisy variants of both (sensor noise on: the measured q differs from the
+nonlinear), reaching_joint.toml (nonlinear) and noisy variants of both (sensor noise on: the measured q differs from the
 true q), and prints each run's hash, so that a change meant to keep the numbers can be
 checked bit for bit against the code before it.
 """
@@ -29,6 +29,8 @@ def cases() -> dict[str, Scenario]:
     reach = load(SCENARIOS / "reaching.toml")
     out = {f"regulation/{m}": reg.with_observer(m) for m in ("off", "lumped", "nonlinear")}
     out |= {f"reaching/{m}": reach.with_observer(m) for m in ("lumped", "nonlinear")}
+    joint = load(SCENARIOS / "reaching_joint.toml")  # eq. (21) as printed
+    out["reaching_joint/nonlinear"] = joint.with_observer("nonlinear")
     out["regulation/nonlinear+noise"] = replace(reg.with_observer("nonlinear"), noise=NOISE)
     out["reaching/lumped+noise"] = replace(reach.with_observer("lumped"), noise=NOISE)
     return out
