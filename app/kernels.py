@@ -445,16 +445,11 @@ def reaching_torque(C: np.ndarray, f_mus: np.ndarray, k: float, a: np.ndarray, y
     d0, d1, d2, phi = _reach_progress(x, target, dx0)
     s = np.sin(phi)
     c = np.cos(phi)
-    w = np.empty(3)
-    for rr in range(3):
-        acc = 0.0
-        for i in range(n):
-            acc += JM[i, rr] * g[i]
-        w[rr] = f_hat[rr] - acc
+    _task_plus_null(f_hat, g, J, JM, tau)  # J^T f_hat + N^T g
     for i in range(n):
         cmd = C[i] * s * v[i] + k * f_mus[i] * c * (J[0, i] * d0 + J[1, i] * d1 + J[2, i] * d2)
         y_new[i] = a[i] * y[i] + (1.0 - a[i]) * cmd
-        tau[i] = g[i] + (J[0, i] * w[0] + J[1, i] * w[1] + J[2, i] * w[2]) - y_new[i]
+        tau[i] -= y_new[i]
     for rr in range(3):
         acc = 0.0
         for i in range(n):
