@@ -4,9 +4,9 @@
     .venv/bin/python scripts/traj_hash.py [--json PATH]
 
 Runs scenarios/regulation.toml (off, lumped, nonlinear), scenarios/reaching.toml (lumped,
-nonlinear), reaching_joint.toml (nonlinear) and noisy variants of both (sensor noise on: the measured q differs from the
-true q), and prints each run's hash, so that a change meant to keep the numbers can be
-checked bit for bit against the code before it.
+nonlinear), reaching_joint.toml (nonlinear) and noisy variants of the first two (sensor noise
+on: the measured q differs from the true q), and prints each run's hash, so that a change
+meant to keep the numbers can be checked bit for bit against the code before it.
 """
 
 from __future__ import annotations
