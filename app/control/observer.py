@@ -153,10 +153,9 @@ class TaskDOB:
 
     def nominal_force(self, t: TaskTerms, xdd: np.ndarray) -> np.ndarray:
         """R_N x for a given task acceleration (for tests and diagnostics)."""
-        if self.kind == "lumped":
-            return self.lumped.mass * xdd + self.lumped.damping * t.xd
-        mu = t.mu_full if self.coriolis == "full" else t.Gamma @ t.xd
-        return t.Lambda @ xdd + mu
+        M, h = np.empty((3, 3)), np.empty(3)
+        self.nominal_terms(t, M, h)
+        return M @ xdd + h
 
     def nominal_terms(self, t: TaskTerms, out_M: np.ndarray, out_h: np.ndarray) -> None:
         """R_N x = M_N x_ddot + h_N at the current state: writes M_N (3x3) and h_N (3,)

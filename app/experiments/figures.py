@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib
@@ -29,32 +30,30 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def joint_vs_time(traces: dict[str, Trace], joint: int, title: str, path: Path) -> Path:
-    """Joint `joint` (1-based) angle in degrees against time, one line per run."""
+def _vs_time(traces: dict[str, Trace], y_of: Callable[[Trace], np.ndarray], ylabel: str, title: str,
+             path: Path) -> Path:
+    """One line per run of y_of(trace) against time."""
     fig, ax = plt.subplots(figsize=(6.4, 3.4))
     for name, tr in traces.items():
         c, ls = _style(name)
-        ax.plot(tr.t, np.rad2deg(tr.q[:, joint - 1]), color=c, ls=ls, label=name)
+        ax.plot(tr.t, y_of(tr), color=c, ls=ls, label=name)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel(f"q{joint} (deg)")
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend()
     return _save(fig, path)
+
+
+def joint_vs_time(traces: dict[str, Trace], joint: int, title: str, path: Path) -> Path:
+    """Joint `joint` (1-based) angle in degrees against time, one line per run."""
+    return _vs_time(traces, lambda tr: np.rad2deg(tr.q[:, joint - 1]), f"q{joint} (deg)", title, path)
 
 
 def ee_axis_vs_time(traces: dict[str, Trace], axis: int, title: str, path: Path) -> Path:
     """End-effector deviation along one axis (mm) against time."""
-    fig, ax = plt.subplots(figsize=(6.4, 3.4))
-    for name, tr in traces.items():
-        c, ls = _style(name)
-        ax.plot(tr.t, ee_deviation_mm(tr)[:, axis], color=c, ls=ls, label=name)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel(f"{AXES[axis]} deviation (mm)")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend()
-    return _save(fig, path)
+    return _vs_time(traces, lambda tr: ee_deviation_mm(tr)[:, axis], f"{AXES[axis]} deviation (mm)",
+                    title, path)
 
 
 def std_bars(stds: dict[str, dict[str, float]], title: str, path: Path,
@@ -141,16 +140,7 @@ def ee_path(traces: dict[str, Trace], target: np.ndarray, title: str, path: Path
 
 
 def speed_profile(traces: dict[str, Trace], path: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(6.4, 3.4))
-    for name, tr in traces.items():
-        c, ls = _style(name)
-        ax.plot(tr.t, speed(tr), color=c, ls=ls, label=name)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("end-effector speed (m/s)")
-    ax.set_title("Speed profile")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    return _save(fig, path)
+    return _vs_time(traces, speed, "end-effector speed (m/s)", "Speed profile", path)
 
 
 def sweep(rows: list[dict[str, float]], key: str, title: str, xlabel: str, path: Path) -> Path:
