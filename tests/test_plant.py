@@ -140,16 +140,21 @@ def test_ground_truth_residual_with_coulomb_and_viscous_friction(
     assert np.abs(p.v).max() > 0.05  # it moved: the friction slid
 
 
+def _plant_with_damping(make_plant: Callable[..., Plant], restore_default_damping: bool) -> Plant:
+    """A plant as built (link damping zeroed), or with PyBullet's default 0.04 put back."""
+    p = make_plant()
+    if restore_default_damping:
+        for j in range(-1, pb.getNumJoints(p.robot, physicsClientId=p.client)):
+            pb.changeDynamics(p.robot, j, linearDamping=0.04, angularDamping=0.04, physicsClientId=p.client)
+    return p
+
+
 def test_link_damping_is_zeroed(model: ArmModel, make_plant: Callable[..., Plant], q0: np.ndarray) -> None:
     """Gravity-compensated and frictionless, the arm keeps its kinetic energy; with PyBullet's
     default damping (0.04) it loses ~5 % in the same run, which the tolerance would catch."""
 
     def kinetic_energy_drift(restore_default_damping: bool) -> float:
-        p = make_plant()
-        if restore_default_damping:
-            for j in range(-1, pb.getNumJoints(p.robot, physicsClientId=p.client)):
-                pb.changeDynamics(p.robot, j, linearDamping=0.04, angularDamping=0.04,
-                                  physicsClientId=p.client)
+        p = _plant_with_damping(make_plant, restore_default_damping)
         p.reset(q0, np.random.default_rng(3).normal(0.0, 1.0, NV))
         ke0 = pin.computeKineticEnergy(model.model, model.data, p.q.copy(), p.v.copy())
         drift = 0.0
@@ -169,11 +174,7 @@ def test_free_swing_conserves_energy(model: ArmModel, make_plant: Callable[..., 
     stays within 0.3 J (semi-implicit Euler's bounded error); default damping loses ~0.7 J."""
 
     def energy_drift(restore_default_damping: bool) -> float:
-        p = make_plant()
-        if restore_default_damping:
-            for j in range(-1, pb.getNumJoints(p.robot, physicsClientId=p.client)):
-                pb.changeDynamics(p.robot, j, linearDamping=0.04, angularDamping=0.04,
-                                  physicsClientId=p.client)
+        p = _plant_with_damping(make_plant, restore_default_damping)
         p.reset(q0)
 
         def energy() -> float:
