@@ -115,9 +115,9 @@ class Plant:
         self.tick = 0
         self.rng = np.random.default_rng(self.seed)  # a reset replays the same noise (recordings)
         self.wrenches.clear()
-        self.tau_fric[:] = 0.0
+        self._read(self._zeros7)
+        self.tau_fric[:] = 0.0  # no step taken yet (the motors' torque read is the last step's)
         self.tau_applied[:] = 0.0
-        self._read()
 
     # ------------------------------------------------------------ perturbations
     def add_push(self, link: int, force: np.ndarray, duration_s: float,
@@ -163,21 +163,15 @@ class Plant:
         return out
 
     # ------------------------------------------------------------ stepping
-    def _read(self, viscous: list[float] | None = None) -> None:
-        """q, v and the joint friction torque: the Coulomb motor's applied torque, plus
-        `viscous` (the viscous torque of the step, if given)."""
+    def _read(self, viscous: list[float]) -> None:
+        """q, v and the joint friction torque of the step: the Coulomb motor's applied
+        torque plus `viscous` (the viscous torque of the step)."""
         states = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
         q, v, fric = self._q, self._v, self.tau_fric
-        if viscous is None:
-            for i, s in enumerate(states):
-                q[i] = s[0]
-                v[i] = s[1]
-                fric[i] = s[3]
-        else:
-            for i, s in enumerate(states):
-                q[i] = s[0]
-                v[i] = s[1]
-                fric[i] = s[3] + viscous[i]  # the same double sum as tau_fric += viscous
+        for i, s in enumerate(states):
+            q[i] = s[0]
+            v[i] = s[1]
+            fric[i] = s[3] + viscous[i]
 
     @property
     def q(self) -> np.ndarray:
