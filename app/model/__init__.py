@@ -79,24 +79,6 @@ class TaskTerms:
                 setattr(self, name, self.buf[off:off + math.prod(shape)].reshape(shape))
 
 
-def inv3_spd(A: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric 3x3 matrix by its adjugate, symmetric to the last bit.
-
-    Six times faster than np.linalg.inv at this size, which matters at 1 kHz."""
-    (a, b, c), (_, e, f), (_, _, i) = A.tolist()
-    c00 = e * i - f * f
-    c01 = c * f - b * i
-    c02 = b * f - c * e
-    det = a * c00 + b * c01 + c * c02
-    if not det > 0.0:
-        raise np.linalg.LinAlgError(f"task-space inertia is singular (det J M^-1 J^T = {det:.3g})")
-    r = 1.0 / det
-    c11 = a * i - c * c
-    c12 = b * c - a * f
-    c22 = a * e - b * b
-    return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) * r
-
-
 # the Pinocchio functions of the 1 kHz path, bound once (a module attribute lookup per call
 # is a measurable share of a sub-microsecond call)
 _jacobians = pin.computeJointJacobians
@@ -109,11 +91,6 @@ _minverse = pin.computeMinverse
 _gravity = pin.computeGeneralizedGravity
 _coriolis = pin.computeCoriolisMatrix
 _LWA = pin.LOCAL_WORLD_ALIGNED
-
-# (r x w)_k = r_{k+1} w_{k+2} - r_{k+2} w_{k+1}: the indices into r and into the angular
-# rows (3..5) of a 6xN frame Jacobian, first product then second, for k = 0, 1, 2
-_CROSS_R = np.array([[1, 2, 0], [2, 0, 1]]).reshape(2, 3, 1)
-_CROSS_W = np.array([[5, 3, 4], [4, 5, 3]])
 
 
 class ArmModel:
@@ -131,12 +108,8 @@ class ArmModel:
         # so views of them stay valid; the algebra after Pinocchio is one compiled kernel
         # (app.kernels.task_terms) writing into the TaskTerms buffer
         self._x_ee = self.data.oMf[self.ee_id].translation  # a view into data.oMf
-        # point Jacobian buffers, and views of each link frame's world position
+        # views of each link frame's world position
         self._link_x = tuple(self.data.oMf[i].translation for i in self.link_ids)
-        self._r = np.zeros(3)
-        self._r2 = np.zeros((2, 3, 1))
-        self._w2 = np.zeros((2, 3, NV))
-        self._rw = np.zeros((3, NV))
         # views of the Data arrays the kernel reads (`data.M` etc. are views; the values
         # returned by computeGeneralizedGravity / computeCoriolisMatrix are fresh copies)
         self._M, self._Minv, self._g, self._C = self.data.M, self.data.Minv, self.data.g, self.data.C
@@ -216,7 +189,10 @@ class ArmModel:
         self._kin_q = None
         pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
-        return self._point_jacobian_now(link, point_world)
+        fid = self.link_ids[link - 1]
+        J6 = pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED)
+        r = np.asarray(point_world, float) - self._link_x[link - 1]
+        return J6[:3] - np.cross(r, J6[3:].T).T  # v_point = v_origin + w x r = J_v - r x J_w
 
     def external_torque(self, q: np.ndarray, wrenches: list[tuple[int, np.ndarray, np.ndarray]],
                         out: np.ndarray) -> np.ndarray:
@@ -240,17 +216,6 @@ class ArmModel:
             J6 = _frame_jacobian(m, d, link_ids[link - 1], _LWA)
             point_wrench_torque(J6, link_x[link - 1], point, force, out)
         return out
-
-    def _point_jacobian_now(self, link: int, point_world: np.ndarray) -> np.ndarray:
-        fid = self.link_ids[link - 1]
-        J6 = pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL_WORLD_ALIGNED)
-        r = np.subtract(point_world, self._link_x[link - 1], out=self._r)
-        # v_point = v_origin + w x r = Jv - r x Jw. The cross product as np.cross computes
-        # it, (r x w)_k = r_{k+1} w_{k+2} - r_{k+2} w_{k+1}, with both products of every
-        # row gathered at once: P[0] = r_{k+1} w_{k+2}, P[1] = r_{k+2} w_{k+1}
-        P = np.multiply(np.take(J6, _CROSS_W, axis=0, out=self._w2), np.take(r, _CROSS_R, out=self._r2),
-                        out=self._w2)
-        return np.subtract(J6[:3], np.subtract(P[0], P[1], out=self._rw))
 
     def inverse_dynamics(self, q: np.ndarray, v: np.ndarray, a: np.ndarray) -> np.ndarray:
         self._kin_q = None  # rnea places the joints at q
