@@ -8,7 +8,8 @@ this module, so later processes load it instead of compiling) and called once pe
 - `task_terms`: everything `ArmModel.update` derives from Pinocchio's outputs (the
   equations are in app.model's docstring);
 - `dob_momentum`, `dob_step`: the momentum form and the filter update of app.control.observer;
-- `regulation_torque`: the PD + null-space law of app.control.laws (eq. 12-13);
+- `regulation_torque`, `reaching_torque`, `reaching_task_torque`: the laws of
+  app.control.laws (eq. 12-13; eq. 21-25 as printed and in task form);
 - `point_wrench_torque`: -J_p^T F of one wrench (app.model.ArmModel.external_torque);
 - `actuator_torque`: the plant's torque limit and viscous friction (app.plant.Plant.step);
 - `max_abs`: the runtime's finiteness and joint-speed checks (app.runtime.sim);
@@ -16,7 +17,9 @@ this module, so later processes load it instead of compiling) and called once pe
   external torque's task images, and the speed check.
 
 The arithmetic is IEEE double without reassociation (no fastmath), so results are the
-same run to run; they are not bit-identical to the numpy versions (summation order differs).
+same run to run; the explicit loops are not bit-identical to numpy's matrix products
+(summation order differs), so where a kernel replaced a numpy product it calls np.dot
+(the same BLAS call) to keep the trajectories as they were (scripts/traj_hash.py).
 All output arrays are preallocated by the caller and written in place.
 The first call in a process without a cache compiles (about 3-4 s for all of them on a
 2-core machine); with the on-disk cache a process loads them in about 0.1 s.
