@@ -108,8 +108,9 @@ def run(
     done = {int(r["run"]) for r in store.done_rows()}
     todo = [r for r in range(planned) if r not in done]
     n_workers = workers or engine.local_workers()
-    size = engine.batch_size(spec, len(todo), n_workers)
-    work = engine.batches(todo, size)
+    # Ray: batches planned for the cluster's CPUs (main() has connected or started it)
+    work = engine.plan(spec, todo, engine.ray_cpus() if ray_address is not None else n_workers)
+    size = max(map(len, work), default=0)
     where = (
         "Ray" + (f" at {ray_address}" if ray_address else " (local)")
         if ray_address is not None

@@ -27,28 +27,44 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from app.paths import ROOT
-from app.study.runner import init_worker, key_columns, run_batch, runner_for
 from app.study.spec import Spec
 
 Rows = list[dict[str, Any]]
 MAX_AUTO_BATCH = 16  # runs per task at most when automatic (~1-2 s of work per task)
-TASKS_PER_WORKER = 4  # automatic batches: at least this many tasks per worker (load balance)
+TASKS_PER_WORKER = 8  # automatic batches: at least this many tasks per worker (load balance, a short tail)
 IN_FLIGHT_PER_WORKER = 2  # tasks queued per worker, so none waits for the parent
 ALONE_DEATHS = 2  # a batch whose worker died this often with the batch alone in the pool: failed rows
 RAY_EXCLUDES = [".git", ".venv", "recordings", "results", "out", "docs", "**/__pycache__", "*.parquet"]
 
 
-def batch_size(spec: Spec, n_runs: int, workers: int) -> int:
+def plan(spec: Spec, runs: list[int], workers: int) -> list[list[int]]:
+    """`runs` in consecutive batches whose sizes differ by at most one.
+
+    With the spec's `batch` b: as few batches of at most b as that allows. Automatic: at most
+    MAX_AUTO_BATCH runs a batch and at least TASKS_PER_WORKER batches a worker, the count then
+    rounded up to a whole number of rounds (a multiple of `workers`, unless that would leave
+    a batch empty), so that no worker runs a last batch while the others idle: 240 runs on 2
+    workers are 16 batches of 15, not 15 of 16 (a 16th of the study on one core)."""
+    n = len(runs)
+    if n == 0:
+        return []
     if spec.batch:
-        return spec.batch
-    return max(1, min(MAX_AUTO_BATCH, math.ceil(n_runs / (workers * TASKS_PER_WORKER))))
-
-
-def batches(runs: list[int], size: int) -> list[list[int]]:
-    return [runs[i : i + size] for i in range(0, len(runs), size)]
+        k = math.ceil(n / spec.batch)
+    else:
+        size = max(1, min(MAX_AUTO_BATCH, math.ceil(n / (workers * TASKS_PER_WORKER))))
+        k = min(n, math.ceil(math.ceil(n / size) / workers) * workers)
+    small, extra = divmod(n, k)
+    out, i = [], 0
+    for j in range(k):
+        m = small + (j < extra)
+        out.append(runs[i : i + m])
+        i += m
+    return out
 
 
 def failed_rows(spec: Spec, runs: list[int], message: str) -> Rows:
+    from app.study.runner import key_columns
+
     return [{**key_columns(spec, r), "status": "failed", "message": message} for r in runs]
 
 
@@ -57,26 +73,46 @@ def local_workers() -> int:
 
 
 # ------------------------------------------------------------------ local pool
+# The pool's workers are forked from a forkserver: a clean server process (no threads, locks or
+# PyBullet clients of ours) that imports the simulation's modules once (~1 s: numba, scipy,
+# pinocchio, pybullet) and loads its compiled kernels (app.study.preload), so that every
+# worker, of a pool and of any retry pool, starts with them in memory.
+PRELOAD = ["app.study.preload", "app.study.runner"]
+
+
+def _start_pool_server(extra: list[str]) -> None:
+    """Start the forkserver with PRELOAD and `extra` (once per process: later calls, whatever
+    their `extra`, find it running; a worker imports any other module it needs itself)."""
+    from multiprocessing import forkserver
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(PRELOAD + [m for m in extra if m not in PRELOAD])
+    forkserver.ensure_running()
+
+
 def run_pool(
     spec: Spec,
     work: list[list[int]],
     workers: int,
     *,
-    init: Callable[[Spec], None] = init_worker,
-    task: Callable[[list[int]], Rows] = run_batch,
+    init: Callable[[Spec], None] | None = None,
+    task: Callable[[list[int]], Rows] | None = None,
 ) -> Iterator[Rows]:
-    """Yield the rows of each batch as it completes (any order)."""
-    # forkserver: a clean server process (no threads, locks or PyBullet clients of ours)
-    # imports the simulation's modules once (seconds: numba, scipy, pinocchio, pybullet), and
-    # every worker, of this pool and of any retry pool, is forked from it with them loaded
+    """Yield the rows of each batch as it completes (any order). `init` and `task` default to
+    `runner.init_worker` and `runner.run_batch`."""
+    from app.study import runner
+
+    init_fn: Callable[[Spec], None] = init or runner.init_worker
+    task_fn: Callable[[list[int]], Rows] = task or runner.run_batch
     ctx = multiprocessing.get_context("forkserver")
-    task_module = getattr(getattr(task, "func", task), "__module__", None) or __name__  # a partial's function
-    ctx.set_forkserver_preload([init.__module__, task_module])
+    # a partial's function's module
+    task_module = getattr(getattr(task_fn, "func", task_fn), "__module__", None) or __name__
+    _start_pool_server([init_fn.__module__, task_module])
     queue = deque(work)
     suspects: deque[tuple[list[int], int]] = deque()  # (batch, deaths it had alone)
 
     def pool() -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init, initargs=(spec,))
+        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_fn, initargs=(spec,))
 
     while queue or suspects:
         ex = pool()
@@ -84,7 +120,7 @@ def run_pool(
             while suspects:  # each alone: a death now is this batch's own
                 b, deaths = suspects.popleft()
                 try:
-                    rows = ex.submit(task, b).result()
+                    rows = ex.submit(task_fn, b).result()
                 except BrokenProcessPool:
                     ex.shutdown(wait=True, cancel_futures=True)
                     ex = pool()
@@ -104,7 +140,7 @@ def run_pool(
                 broken = False
                 while queue and len(inflight) < workers * IN_FLIGHT_PER_WORKER:
                     try:
-                        f = ex.submit(task, queue[0])
+                        f = ex.submit(task_fn, queue[0])
                     except BrokenProcessPool:  # it broke since the last wait: that batch never ran
                         broken = True
                         break
@@ -129,6 +165,8 @@ def run_pool(
 
 # ------------------------------------------------------------------ Ray
 def _ray_task(spec: Spec, runs: list[int]) -> Rows:
+    from app.study.runner import runner_for
+
     return runner_for(spec).run_batch(runs)
 
 
@@ -159,6 +197,14 @@ def ray_init(address: str | None, workers: int | None) -> Any:
     return ray
 
 
+def ray_cpus() -> int:
+    """The CPUs of the Ray cluster this process is connected to (`ray.init` must have run):
+    the worker count the batches are sized for."""
+    import ray
+
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
 def run_ray(
     spec: Spec, work: list[list[int]], *, task: Callable[[Spec, list[int]], Rows] = _ray_task
 ) -> Iterator[Rows]:
@@ -168,7 +214,7 @@ def run_ray(
 
     remote = ray.remote(num_cpus=1, max_retries=1)(_ray_call)
     spec_ref = ray.put(spec)
-    cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    cpus = ray_cpus()
     queue = deque(work)
     inflight: dict[Any, list[int]] = {}
     try:
