@@ -65,7 +65,6 @@ from scipy import signal
 
 from app.control.laws import RegulationLaw
 from app.control.observer import TaskDOB, q_filter_tf
-from app.experiments import figures
 from app.experiments.metrics import ee_deviation_mm, finite_tree, simulate
 from app.model import NV, ArmModel
 from app.plant import DT
@@ -497,6 +496,7 @@ def run(s: Scenario, out: Path, *, quiet: bool = False, crosscheck_hz: float | N
 
 
 def write_figures(r: dict[str, Any], out: Path) -> list[Path]:
+    from app.experiments import figures  # matplotlib: loaded only when drawing
     series = {}
     for family in FAMILIES:
         rows = [x for x in r["margins"] if x["family"] == family]

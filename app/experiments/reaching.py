@@ -35,7 +35,6 @@ from typing import Any
 
 import numpy as np
 
-from app.experiments import figures
 from app.experiments.metrics import (
     Trace,
     finite_tree,
@@ -144,6 +143,7 @@ def run(s: Scenario, out: Path, *, quiet: bool = False) -> dict[str, Any]:
 
 
 def write_figures(traces: dict[str, dict[str, Trace]], s: Scenario, out: Path) -> list[Path]:
+    from app.experiments import figures  # matplotlib: loaded only when drawing
     tgt = np.array(s.reaching.target)
     paths = []
     for mode, tr in traces.items():

@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 
-from app.experiments import figures
 from app.experiments.metrics import (
     AXES,
     Trace,
@@ -246,6 +245,7 @@ def run(s: Scenario, out: Path, *, with_studies: bool = True, quiet: bool = Fals
 
 
 def write_figures(traces: dict[str, Trace], results: dict[str, Any], out: Path) -> list[Path]:
+    from app.experiments import figures  # matplotlib: loaded only when drawing
     name = Path(results["scenario_file"]).stem
     paths = [
         figures.joint_vs_time(traces, 1, f"Fig. 1: joint 1 ({name})", out / "fig01_joint1.png"),
