@@ -1,26 +1,28 @@
 """How fast `tsdob study` runs: runs/s with 1 worker, all local workers and local Ray.
 
-    PYTHONPATH=$PWD .venv/bin/python scripts/bench_study.py [--spec studies/bench.toml] [--repeats 3]
+    PYTHONPATH=$PWD .venv/bin/python scripts/bench_study.py [--spec studies/bench.toml] [--repeats 5]
 
-Each repeat runs the whole fixed spec (studies/bench.toml: 48 regulation runs of 0.8 s)
-into a fresh directory, as `tsdob study` does: a new process pool (process start, model
-build and first-call compilation in every worker), the runs, every chunk written and
-results.parquet consolidated. Ray's instance is started once before its repeats and not
-timed (a cluster is normally up); its workers are new on the first repeat only.
+Every engine runs the whole fixed spec (studies/bench.toml) into a fresh directory, as
+`tsdob study` does: the batches of `engine.plan`, every chunk written and results.parquet
+consolidated. Like for like:
 
-`--scale K` runs the whole benchmark on the spec with K times its samples (start-up costs
-are spread over more runs). `--fit-scale K` (default 5) also times 1 worker on K times the
-samples, and splits the 1-worker wall time W(n) = F + n (s + m) of the two sizes into the
-start-up cost F of a study (process start, imports, model build, compiled-code load) and the
-marginal overhead m per run beyond the simulation s (batching, result rows, chunk writes).
+- Each repeat runs the three engines back to back, in an order rotated from repeat to repeat,
+  so a slow spell of the machine hits each about equally; the ratios are taken within a
+  repeat (paired) and their median printed.
+- Every engine builds its models on every repeat: the pool starts new worker processes
+  (forked from the forkserver, then each builds its `Runner`), and Ray's workers, which live
+  across tasks, get a spec with a new digest, so each builds a new `Runner` too. Ray itself is
+  started once and kept up for the whole benchmark (a cluster is normally up), for the pool's
+  repeats as well, so all three share the machine with its idle daemons.
+- What is not repeated is printed on its own: the process's first pool (the forkserver starts,
+  imports the simulation's modules and loads the kernels), `ray.init`, and the Ray workers'
+  first tasks (each worker imports the modules and loads the kernels once in its life).
 
-Printed (medians over the repeats):
-- runs/s for each engine; scaling efficiency = rate(N workers) / (N rate(1 worker));
-  Ray / pool = rate(Ray) / rate(N workers);
-- the per-run simulation time (reset + 800 ticks + metrics, on a warm Runner in this
-  process) and the per-run overhead beyond it with 1 worker, (wall / runs - simulation),
-  as a fraction of the simulation time of a 0.8 s regulation run.
-On a loaded machine every figure is noisy: compare ratios, and re-measure quietly.
+The simulation time of each run is the run's own `wall_s`, timed in the worker around the run
+(reset, ticks, metrics), so the overhead is measured in the same repeat as the wall time it is
+part of: overhead per run = (workers x wall - sum of the runs' wall_s) / runs — process start,
+model build, batching, result rows and writes, and any core left idle — printed as a fraction
+of the median run. On a loaded machine every figure is noisy: compare ratios, re-measure quietly.
 """
 
 from __future__ import annotations
@@ -30,114 +32,137 @@ import statistics
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from dataclasses import replace
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from app.paths import ROOT
 from app.study import engine
-from app.study.runner import Runner
 from app.study.spec import Spec, load
 from app.study.store import Store
 
 
-def _timed(spec: Spec, rows: Iterator[list[dict]], store: Store) -> float:
+@dataclass(frozen=True)
+class Timing:
+    wall: float  # s, first batch submitted to results.parquet consolidated
+    sim: list[float]  # each run's wall_s, s
+    workers: int
+
+    @property
+    def rate(self) -> float:
+        return len(self.sim) / self.wall
+
+    @property
+    def overhead(self) -> float:
+        """Per run, s: the workers' time not spent inside a run."""
+        return (self.workers * self.wall - sum(self.sim)) / len(self.sim)
+
+
+def timed(spec: Spec, rows: Callable[[Spec, list[list[int]]], Iterator[list[dict]]], workers: int,
+          out: Path) -> Timing:
+    store = Store(out, spec, resume=False)
+    work = engine.plan(spec, list(range(spec.n_runs)), workers)
+    sim: list[float] = []
     t = time.perf_counter()
-    n = 0
-    for r in rows:
+    for r in rows(spec, work):
         store.add(r)
-        n += len(r)
+        bad = [x for x in r if x.get("status") != "ok"]
+        if bad:
+            raise SystemExit(f"run {bad[0]['run']}: {bad[0].get('status')}: {bad[0].get('message')}")
+        sim.extend(float(x["wall_s"]) for x in r)
     store.consolidate(final=True)
-    assert n == spec.n_runs, f"{n} rows of {spec.n_runs}"
-    return time.perf_counter() - t
+    wall = time.perf_counter() - t
+    assert len(sim) == spec.n_runs, f"{len(sim)} rows of {spec.n_runs}"
+    return Timing(wall, sim, workers)
 
 
-def simulation_time(spec: Spec) -> float:
-    """Median wall time of one run on a warm Runner in this process, s."""
-    r = Runner(spec)
-    try:
-        r.run(0)  # warm: first-call compilation, draw caches
-        times = []
-        for i in range(spec.n_runs):
-            t = time.perf_counter()
-            r.run(i)
-            times.append(time.perf_counter() - t)
-    finally:
-        r.close()
-    return statistics.median(times)
+def med(xs: list[float]) -> float:
+    return statistics.median(xs)
+
+
+def fmt(xs: list[float], f: str = ".2f") -> str:
+    return ", ".join(format(x, f) for x in xs)
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     p.add_argument("--spec", type=Path, default=ROOT / "studies" / "bench.toml")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument(
-        "--workers", type=int, default=engine.local_workers(), help="the 'all local workers' count"
-    )
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--workers", type=int, default=engine.local_workers(),
+                   help="the 'all local workers' count")
     p.add_argument("--no-ray", action="store_true")
     p.add_argument("--scale", type=int, default=1, help="run the spec with this many times its samples")
-    p.add_argument("--fit-scale", type=int, default=5,
-                   help="also time 1 worker at this many times the samples (start-up vs per-run; 0 = off)")
     args = p.parse_args(argv)
     spec = load(args.spec)
     if args.scale > 1:
         spec = replace(spec, samples=spec.samples * args.scale)
-    runs = list(range(spec.n_runs))
-    sim_s = simulation_time(spec)
-    rates: dict[str, list[float]] = {"1 worker": [], f"{args.workers} workers": [], "Ray (local)": []}
-    walls1: list[float] = []
+    n = args.workers
+    names = ["1 worker", f"{n} workers"] + ([] if args.no_ray else ["Ray (local)"])
+    res: dict[str, list[Timing]] = {k: [] for k in names}
     with tempfile.TemporaryDirectory() as tmp:
-        k = 0
-        for _ in range(args.repeats):
-            for n in (1, args.workers):
-                work = engine.batches(runs, engine.batch_size(spec, len(runs), n))
-                store = Store(Path(tmp) / f"r{k}", spec, resume=False)
-                k += 1
-                wall = _timed(spec, engine.run_pool(spec, work, n), store)
-                rates["1 worker" if n == 1 else f"{args.workers} workers"].append(spec.n_runs / wall)
-                if n == 1:
-                    walls1.append(wall)
+        root = Path(tmp)
+        # the process's first pool: the forkserver starts and imports the modules (not repeated)
+        one = replace(spec, samples=1)
+        t = time.perf_counter()
+        first = timed(one, lambda s, w: engine.run_pool(s, w, 1), 1, root / "first")
+        first_wall = time.perf_counter() - t
+        ray = None
+        ray_start = ray_first = 0.0
         if not args.no_ray:
-            ray = engine.ray_init(None, args.workers)
-            try:
-                for _ in range(args.repeats):
-                    work = engine.batches(runs, engine.batch_size(spec, len(runs), args.workers))
-                    store = Store(Path(tmp) / f"r{k}", spec, resume=False)
-                    k += 1
-                    rates["Ray (local)"].append(spec.n_runs / _timed(spec, engine.run_ray(spec, work), store))
-            finally:
-                ray.shutdown()
-    med = {name: statistics.median(v) for name, v in rates.items() if v}
-    print(
-        f"spec {args.spec} ({spec.n_runs} runs of {spec.base['duration']:g} s), "
-        f"{args.repeats} repeats, medians"
-    )
-    for name, v in med.items():
-        print(f"  {name:<14} {v:7.2f} runs/s   (repeats: {', '.join(f'{x:.2f}' for x in rates[name])})")
-    one, many = med["1 worker"], med[f"{args.workers} workers"]
-    print(f"  scaling efficiency ({args.workers} workers)  {many / (args.workers * one):.3f}")
-    if "Ray (local)" in med:
-        print(f"  Ray / pool                       {med['Ray (local)'] / many:.3f}")
-    over = statistics.median(walls1) / spec.n_runs - sim_s
-    print(f"  simulation per run (warm, in process)  {sim_s * 1e3:.1f} ms")
-    print(f"  overhead per run beyond it (1 worker)  {over * 1e3:.1f} ms = {over / sim_s:.3f} of a run")
-    if args.fit_scale > 1:
-        big = replace(spec, samples=spec.samples * args.fit_scale)
-        big_runs = list(range(big.n_runs))
-        walls_big = []
-        with tempfile.TemporaryDirectory() as tmp:
+            t = time.perf_counter()
+            ray = engine.ray_init(None, n)
+            ray_start = time.perf_counter() - t
+            # Ray's workers' first tasks: each imports the modules and loads the kernels (not repeated)
+            t = time.perf_counter()
+            timed(replace(one, samples=n), engine.run_ray, engine.ray_cpus(), root / "ray-first")
+            ray_first = time.perf_counter() - t
+        def engine_run(name: str, k: int) -> Timing:
+            d = root / f"{name.split()[0]}-{k}"
+            if name == "1 worker":
+                return timed(spec, lambda s, w: engine.run_pool(s, w, 1), 1, d)
+            if name == "Ray (local)":  # a new digest: every Ray worker builds a new Runner
+                fresh = replace(spec, digest=f"{spec.digest}-bench-{k}")
+                return timed(fresh, engine.run_ray, engine.ray_cpus(), d)
+            return timed(spec, lambda s, w: engine.run_pool(s, w, n), n, d)
+
+        try:
             for k in range(args.repeats):
-                work = engine.batches(big_runs, engine.batch_size(big, len(big_runs), 1))
-                walls_big.append(_timed(big, engine.run_pool(big, work, 1), Store(Path(tmp) / f"b{k}", big,
-                                                                                   resume=False)))
-        w1, wk = statistics.median(walls1), statistics.median(walls_big)
-        per_run = (wk - w1) / (big.n_runs - spec.n_runs)  # s + m
-        startup = w1 - spec.n_runs * per_run
-        m = per_run - sim_s
-        reps = ", ".join(f"{x:.2f}" for x in walls_big)
-        print(f"  1 worker, {big.n_runs} runs: {wk:.2f} s (repeats: {reps})")
-        print(f"  start-up per study (1 worker)          {startup:.2f} s")
-        print(f"  marginal overhead per run beyond s     {m * 1e3:.1f} ms = {m / sim_s:.3f} of a run")
+                for name in names[k % len(names):] + names[: k % len(names)]:  # the order rotates
+                    res[name].append(engine_run(name, k))
+        finally:
+            if ray is not None:
+                ray.shutdown()
+
+    one_w, many = res["1 worker"], res[f"{n} workers"]
+    sim_med = med([x for t in one_w + many for x in t.sim])
+    print(f"spec {args.spec}: {spec.n_runs} runs of {spec.base['duration']:g} s simulated, "
+          f"{args.repeats} repeats (engine order rotated), medians")
+    for name in names:
+        rates = [t.rate for t in res[name]]
+        print(f"  {name:<12} {med(rates):7.2f} runs/s   (repeats: {fmt(rates)})")
+    scaling = [m.rate / (n * o.rate) for o, m in zip(one_w, many, strict=True)]
+    print(f"  scaling efficiency, {n} workers / (n x 1 worker), paired   {med(scaling):.3f}   "
+          f"({fmt(scaling, '.3f')})")
+    if "Ray (local)" in res:
+        rp = [r.rate / m.rate for r, m in zip(res["Ray (local)"], many, strict=True)]
+        print(f"  Ray / pool ({n} workers), paired                         {med(rp):.3f}   "
+              f"({fmt(rp, '.3f')})")
+    print(f"  a run (reset + {spec.base['duration'] * 1000:.0f} ticks + metrics), median in the workers  "
+          f"{sim_med * 1e3:.1f} ms")
+    for name in names:
+        runs = [x * 1e3 for t in res[name] for x in t.sim]
+        print(f"  a run, {name:<12} median {med(runs):5.1f} ms   (per repeat: "
+              f"{fmt([med(t.sim) * 1e3 for t in res[name]], '.1f')})")
+    for name in names:
+        ov = [t.overhead / med(t.sim) for t in res[name]]
+        ms = [t.overhead * 1e3 for t in res[name]]
+        print(f"  overhead per run beyond it, {name:<12} {med(ms):6.1f} ms = {med(ov):.3f} of a run   "
+              f"({fmt(ov, '.3f')})")
+    print(f"  not repeated: the process's first pool (forkserver start and imports, 1 worker, 1 run) "
+          f"{first_wall:.2f} s, of which the run {first.sim[0] * 1e3:.0f} ms")
+    if not args.no_ray:
+        print(f"  not repeated: ray.init (a local instance, {n} CPUs) {ray_start:.2f} s; its workers' first "
+              f"tasks ({2 * n} runs: imports, kernels, model) {ray_first:.2f} s")
     return 0
 
 
