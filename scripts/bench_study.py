@@ -1,6 +1,7 @@
 """How fast `tsdob study` runs: runs/s with 1 worker, all local workers and local Ray.
 
     PYTHONPATH=$PWD .venv/bin/python scripts/bench_study.py [--spec studies/bench.toml] [--repeats 5]
+        [--samples N] [--workers N] [--no-ray]
 
 Every engine runs the whole fixed spec (studies/bench.toml) into a fresh directory, as
 `tsdob study` does: the batches of `engine.plan`, every chunk written and results.parquet
@@ -91,11 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=engine.local_workers(),
                    help="the 'all local workers' count")
     p.add_argument("--no-ray", action="store_true")
-    p.add_argument("--scale", type=int, default=1, help="run the spec with this many times its samples")
+    p.add_argument("--samples", type=int, help="run the spec with this many samples instead of its own")
     args = p.parse_args(argv)
     spec = load(args.spec)
-    if args.scale > 1:
-        spec = replace(spec, samples=spec.samples * args.scale)
+    if args.samples:
+        spec = replace(spec, samples=args.samples)
     n = args.workers
     names = ["1 worker", f"{n} workers"] + ([] if args.no_ray else ["Ray (local)"])
     res: dict[str, list[Timing]] = {k: [] for k in names}
