@@ -118,6 +118,21 @@ def test_coulomb_friction_sticks_below_and_slides_above(model: ArmModel, make_pl
         assert p.tau_fric[3] == pytest.approx(-extra, abs=1e-3)
 
 
+def test_friction_switched_off_records_no_friction(model: ArmModel, make_plant: Callable[..., Plant],
+                                                   q0: np.ndarray) -> None:
+    # a motor whose force limit goes to 0 keeps reporting its last applied torque in PyBullet
+    p = make_plant(friction=Friction(viscous=0.0, coulomb=1.0))
+    p.reset(q0)
+    for _ in range(20):
+        p.step(np.zeros(NV))  # no gravity compensation: the joints slide against the Coulomb motors
+    assert np.abs(p.tau_fric).max() > 0.5
+    p.configure(friction=Friction(viscous=0.0, coulomb=0.0), noise=Noise(), seed=0)
+    p.reset(q0)
+    for _ in range(20):
+        p.step(_gravity(model, p.q.copy()))
+        assert not p.tau_fric.any(), p.tau_fric
+
+
 def test_viscous_friction_torque_is_recorded(model: ArmModel, make_plant: Callable[..., Plant],
                                              q0: np.ndarray) -> None:
     b = 2.0

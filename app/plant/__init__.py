@@ -196,13 +196,16 @@ class Plant:
     # ------------------------------------------------------------ stepping
     def _read(self, viscous: list[float]) -> None:
         """q, v and the joint friction torque of the step: the Coulomb motor's applied
-        torque plus `viscous` (the viscous torque of the step)."""
+        torque plus `viscous` (the viscous torque of the step). A motor whose force limit is 0
+        applies nothing, but PyBullet then leaves its applied torque at the last value it had
+        (from before the Coulomb coefficient went to 0), so that is not read."""
         states = pb.getJointStates(self.robot, self.joints, physicsClientId=self.client)
         q, v, fric = self._q, self._v, self.tau_fric
+        coulomb = self.friction.coulomb > 0.0
         for i, s in enumerate(states):
             q[i] = s[0]
             v[i] = s[1]
-            fric[i] = s[3] + viscous[i]
+            fric[i] = (s[3] if coulomb else 0.0) + viscous[i]
 
     @property
     def q(self) -> np.ndarray:
