@@ -49,10 +49,12 @@ reproduce: setup
 	$(BIN)/tsdob experiment reaching --out out/reaching --force
 
 # The fair comparison across the workspace (studies/fair.toml, 9600 runs), then the README's
-# study tables printed from out/study/fair/summary.json (scripts/fair_tables.py).
+# study tables printed from out/study/fair/summary.json (scripts/fair_tables.py), then the
+# friction split (studies/friction.toml, 1200 runs, ~70 s).
 # With STUDY_WORKERS=2 on 2 shared cores it took 17 min (README, "Reproducing the paper").
 STUDY_WORKERS ?= 2
 study: setup
-	rm -rf out/study/fair
+	rm -rf out/study/fair out/study/friction
 	$(BIN)/tsdob study studies/fair.toml --workers $(STUDY_WORKERS) --out out/study/fair
 	$(BIN)/python scripts/fair_tables.py out/study/fair
+	$(BIN)/tsdob study studies/friction.toml --workers $(STUDY_WORKERS) --out out/study/friction
