@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                     if not tr.completed or tr.f_fric is None:
                         continue
                     bz, az = one_minus_q(scn.controller.cutoff_hz)
-                    res = signal.lfilter(bz, az, tr.f_fric, axis=0)
+                    res = np.asarray(signal.lfilter(bz, az, tr.f_fric, axis=0))
                     if vname == "nonlinear":
                         acc = np.array([np.linalg.solve(model.update(q, np.zeros(7), rates=False).Lambda, f)
                                         for q, f in zip(tr.q, res, strict=True)])
