@@ -11,6 +11,17 @@ model, the perturbed hand's largest distance to its own unperturbed path (as
 `tsdob experiment reaching`'s path distance), its final error and whether the run completed,
 with the nominal mass along Z at q0, how far Lambda(q) moves from Lambda(q0) along the
 perturbed run, when the path is first LOST_MM away and the largest joint speed.
+
+And where the push gets in. The plant obeys Λ(q)ẍ + μ = f + d; the law commands
+f = R_N(a) + f̂, so for the nonlinear model (R_N = Λ(q)a + Γẋ, the plant's own inertia)
+Λ(q)(ẍ − a) = f̂ − d − (μ − Γẋ): the law's Λ(q)a is exact at whatever pose the push chose,
+and the hand leaves a only by the estimate's error. A constant model adds its own error,
+(Λ(q0) − Λ(q))a, which its observer estimates too. Printed over the second push's window
+(PUSH_WINDOW_S), RMS: the push's task image f_ext (N), the estimate's error against the
+external force and the joint friction, e = f̂ − η − f_ext − f_fric (N; for the nonlinear
+models Q-filter lag and the Coriolis difference, for the constant ones their model error
+too), and |Λ(q)⁻¹ e| (m/s²), which for the nonlinear models is |ẍ − a| (with the full
+Coriolis force exactly).
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ from app.plant import DT
 from app.scenario import Scenario, load
 
 LOST_MM = 20.0
+PUSH_WINDOW_S = (0.25, 0.45)  # the 150 N -Y shove on the forearm (0.25-0.35 s) and after
 MODELS = (  # name, observer, lumped.from_pose, c, coriolis
     ("nonlinear Λ(q), c = 1", "nonlinear", "none", 1.0, "paper"),
     ("nonlinear Λ(q), c = 1, full Coriolis", "nonlinear", "none", 1.0, "full"),
@@ -38,6 +50,11 @@ MODELS = (  # name, observer, lumped.from_pose, c, coriolis
     ("lumped, full Λ(q0)", "lumped", "full", 1.0, "paper"),
     ("lumped, full Λ(q0), c = 4", "lumped", "full", 4.0, "paper"),
 )
+
+
+def _rms(a: np.ndarray) -> float:
+    """RMS over time of a (n, 3) series' norm."""
+    return float(np.sqrt(np.mean(np.sum(a**2, axis=1))))
 
 
 def variant(s: Scenario, observer: str, from_pose: str, c: float, coriolis: str) -> Scenario:
@@ -57,9 +74,9 @@ def main() -> int:
         "| nominal model | M'_zz at q0 (kg) | path distance max / RMS (mm) | final error (mm) | completed "
         "| max over the perturbed run of |Lambda(q(t)) - Lambda(q0)|_2 (kg) "
         f"| path distance > {LOST_MM:g} mm from (s) "
-        "| largest joint speed (rad/s) |"
+        "| largest joint speed (rad/s) | in the push window, RMS: f_ext (N) | e (N) | Λ(q)^-1 e (m/s^2) |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, observer, from_pose, c, coriolis in MODELS:
         v = variant(s, observer, from_pose, c, coriolis)
         a = simulate(unperturbed(v), quiet=True)
@@ -75,9 +92,15 @@ def main() -> int:
         far = np.flatnonzero(path_distance_mm(b.x[:n], a.x[:n]) > LOST_MM)
         lost = f"{b.t[far[0]]:.2f}" if far.size else "never"
         speed = float(np.abs(np.diff(b.q, axis=0)).max() / DT)
+        win = (b.t >= PUSH_WINDOW_S[0]) & (b.t < PUSH_WINDOW_S[1])
+        fric = b.f_fric if b.f_fric is not None else np.zeros_like(b.f_ext)
+        e = (b.f_hat - b.eta - b.f_ext - fric)[win]
+        acc = np.array([np.linalg.solve(model.update(q, np.zeros(NV), rates=False).Lambda, ek)
+                        for q, ek in zip(b.q[win], e, strict=True)])
         print(
             f"| {name} | {mzz:.2f} | {d['max_mm']:.1f} / {d['rms_mm']:.1f} | {m['final_error_mm']:.1f} | "
-            f"{b.completed and a.completed} | {dlam:.2f} | {lost} | {speed:.1f} |"
+            f"{b.completed and a.completed} | {dlam:.2f} | {lost} | {speed:.1f} | {_rms(b.f_ext[win]):.1f} | "
+            f"{_rms(e):.1f} | {_rms(acc):.1f} |"
         )
     return 0
 
