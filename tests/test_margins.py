@@ -127,3 +127,22 @@ def test_margins_command_writes_results_and_figure(tmp_path: Path) -> None:
 def test_margins_command_rejects_bad_cutoffs(tmp_path: Path) -> None:
     for bad in ("20,x", "0", "600"):
         assert tsdob(["experiment", "margins", "--cutoffs", bad, "--out", str(tmp_path / "o")]) == 2
+
+
+@pytest.mark.parametrize("family", list(margins.FAMILIES))
+def test_the_plant_columns_do_not_depend_on_the_nominal_scale(reg: Scenario, model: ArmModel,
+                                                             family: str) -> None:
+    rng = np.random.default_rng(3)
+    for k in range(3):  # poses around q0, both frictions, both gain sets
+        q0 = [float(x) for x in np.array(reg.robot.q0_deg) + rng.uniform(-25.0, 25.0, 7)]
+        s = replace(reg, robot=replace(reg.robot, q0_deg=q0),
+                    friction=replace(reg.friction, viscous=float(k % 2)),
+                    controller=replace(reg.controller, K=(400.0,) * 3 if k else reg.controller.K,
+                                       B=(40.0,) * 3 if k else reg.controller.B))
+        s = margins.family_scenario(s, family, 20.0)
+        one = margins.LinearLoop(margins.with_scale(s, 1.0), model)
+        for c in (0.3, 7.3):
+            fresh = margins.LinearLoop(margins.with_scale(s, c), model)
+            assert np.array_equal(fresh.plant_columns, one.plant_columns)
+            reused = margins.LinearLoop(margins.with_scale(s, c), model, plant_columns=one.plant_columns)
+            assert np.array_equal(reused.A, fresh.A)

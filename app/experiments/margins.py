@@ -99,9 +99,14 @@ def family_scenario(s: Scenario, family: str, cutoff_hz: float, scale: float = 1
 
 
 class LinearLoop:
-    """The loop of `s` linearised at its start pose (module docstring): `rho(delay)`."""
+    """The loop of `s` linearised at its start pose (module docstring): `rho(delay)`.
 
-    def __init__(self, s: Scenario, model: ArmModel) -> None:
+    `plant_columns`: the `plant_columns` of a loop of the same scenario at another nominal
+    scale, reused instead of computed. They are the Jacobian's columns for the plant state,
+    which reach the observer and the law only through the torque at the equilibrium (gravity,
+    whatever the nominal model), so they do not depend on the scale (tested bit for bit)."""
+
+    def __init__(self, s: Scenario, model: ArmModel, *, plant_columns: np.ndarray | None = None) -> None:
         self.model = model
         self.q0 = np.deg2rad(np.array(s.robot.q0_deg, float))
         self.viscous = float(s.friction.viscous)
@@ -126,7 +131,9 @@ class LinearLoop:
         self.dob.reset(t.eta.copy(), t)
         self.s0 = np.concatenate([self.q0, np.zeros(NV)])
         self.c0 = self.dob.state()
-        self.A = self._jacobian()
+        self._at_s0: tuple[np.ndarray, np.ndarray] | None = None  # the plant's Minv, C v + g at s0
+        self.A = self._jacobian(plant_columns)
+        self.plant_columns = self.A[:, : self.s0.size].copy()
         lam_min = float(np.linalg.eigvalsh(lam).min())
         self.split_hz = max(1.0, 3.0 * math.sqrt(max(c.K) / lam_min) / (2.0 * math.pi))
 
@@ -138,17 +145,23 @@ class LinearLoop:
         self.dob.record(f)
         c_next = self.dob.state()
         q, v = s[:NV], s[NV:]
-        Minv = self.model.update(q, v, rates=False).Minv.copy()
-        n = self.model.inverse_dynamics(q, v, np.zeros(NV))  # C v + g
+        if self._at_s0 is not None and np.array_equal(s, self.s0):  # the m and c columns: s = s0
+            Minv, n = self._at_s0
+        else:
+            Minv = self.model.update(q, v, rates=False).Minv.copy()
+            n = self.model.inverse_dynamics(q, v, np.zeros(NV))  # C v + g
+            if self._at_s0 is None and np.array_equal(s, self.s0):
+                self._at_s0 = (Minv, n.copy())
         v_next = v + DT * (Minv @ (tau - self.viscous * v - n))
         return np.concatenate([q + DT * v_next, v_next]), c_next
 
-    def _jacobian(self) -> np.ndarray:
-        """d(s', c') / d(s, m, c) at the equilibrium, (14 + 18) x (14 + 14 + 18)."""
+    def _jacobian(self, plant_columns: np.ndarray | None) -> np.ndarray:
+        """d(s', c') / d(s, m, c) at the equilibrium, (14 + 18) x (14 + 14 + 18), by central
+        differences (the first 14 columns `plant_columns` when given)."""
         z0 = np.concatenate([self.s0, self.s0, self.c0])
         ns, nc = self.s0.size, self.c0.size
-        cols = []
-        for j in range(z0.size):
+        cols = [] if plant_columns is None else list(plant_columns.T)
+        for j in range(len(cols), z0.size):
             h = FD_STEP * max(1.0, abs(z0[j]))
             out = []
             for sign in (1.0, -1.0):
@@ -231,10 +244,13 @@ def scale_limit(
     steps (the bracket's ratio 2 shrinks to 2^(1 / 2^steps)). `rho_at` caches rho per c
     (give one to reuse values across calls). Returns (k_lim or None, how the search ended)."""
     cache = {} if rho_at is None else rho_at
+    plant: list[np.ndarray] = []  # the first loop's plant columns, shared by every scale
 
     def ok(c: float) -> bool:
         if c not in cache:
-            cache[c] = LinearLoop(with_scale(s, c), model).rho()
+            loop = LinearLoop(with_scale(s, c), model, plant_columns=plant[0] if plant else None)
+            plant[:] = [loop.plant_columns]
+            cache[c] = loop.rho()
         return is_stable(cache[c])
 
     if ok(1.0):
