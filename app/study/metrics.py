@@ -6,6 +6,10 @@ with the regulation experiment's stability verdict (`held`: the run completed an
 stayed within `STABLE_MAX_MM` on every axis), plus the norm of the deviation (its max and
 RMS) and the peak of that norm after each push (from its start to the next push's start,
 or to the end).
+
+A reaching run's metrics are `reach_metrics`: the movement numbers of
+`app.experiments.reaching.movement` and, for a run with pushes, its deviation from its
+unperturbed twin (`app.experiments.reaching.deviation`).
 """
 
 from __future__ import annotations
@@ -16,10 +20,12 @@ from typing import Any
 import numpy as np
 
 from app.experiments.metrics import AXES, Trace, ee_deviation_mm, regulation_metrics
+from app.experiments.reaching import deviation, movement
 from app.experiments.regulation import STABLE_MAX_MM
 from app.plant import DT
 
 STATUSES = ("ok", "unstable", "error", "failed")
+REACHED_MM = 50.0  # a reach "held": completed and ended within this of its target
 
 # units of scenario fields, by the field's last key (column names carry them)
 UNITS = {
@@ -102,6 +108,14 @@ def run_metrics(tr: Trace, pushes: list[dict[str, Any]]) -> dict[str, Any]:
         out.update({f"{name}_{a.lower()}_mm": float(m[key][a]) for a in AXES})
     out.update({f"qdev_{i}_deg": float(v) for i, v in enumerate(m["max_joint_dev_deg"].values(), 1)})
     out.update({f"estimate_rms_error_{a.lower()}_N": float(m["estimate_rms_error_N"][a]) for a in AXES})
+    out.update(push_peaks(norm, pushes))
+    return out
+
+
+def push_peaks(norm: np.ndarray, pushes: list[dict[str, Any]]) -> dict[str, Any]:
+    """The peak of deviation `norm` (one value per trace row) after each push, from its
+    start to the next push's start (or the end), and their max."""
+    out: dict[str, Any] = {}
     starts = [round(p["start"] / DT) for p in pushes]
     order = sorted(range(len(pushes)), key=lambda k: starts[k])
     peaks: dict[int, float] = {}
@@ -113,4 +127,61 @@ def run_metrics(tr: Trace, pushes: list[dict[str, Any]]) -> dict[str, Any]:
     for k in range(len(pushes)):
         out[f"push{k + 1}_peak_mm"] = peaks[k]
     out["max_push_peak_mm"] = max((v for v in peaks.values() if not math.isnan(v)), default=math.nan)
+    return out
+
+
+MOVEMENT = (  # app.experiments.reaching.movement's numbers a reaching row keeps
+    "final_error_mm",
+    "time_to_5mm_s",
+    "peak_speed_m_s",
+    "peak_time_s",
+    "peak_time_fraction",
+    "movement_end_s",
+    "straightness",
+    "overshoot_mm",
+    "error_at_movement_end_mm",
+)
+DEVIATION = ("path_dev_max_mm", "path_dev_rms_mm", "path_dist_max_mm", "path_dist_rms_mm")
+
+
+def reach_metrics(tr: Trace, twin: Trace | None, pushes: list[dict[str, Any]]) -> dict[str, Any]:
+    """The metric columns of a reaching run (status "ok" or "unstable").
+
+    `twin` is the same run without pushes and obstacles (None: the run has none, so it is
+    its own twin and the deviation columns are null, not applicable). `path_dev_*` is the
+    distance from the twin at equal time, `path_dist_*` that from the twin's path (timing
+    ignored), max and RMS, mm; `qdev_*` the joints' largest deviation from the twin, and
+    `push*_peak_mm` the equal-time deviation's peak after each push. `time_to_5mm_s` is inf
+    when the hand never stays within 5 mm. `held`: this run and its twin completed and the
+    hand ended within `REACHED_MM` of the target."""
+    m = movement(tr)
+    out: dict[str, Any] = {
+        "status": "ok" if tr.completed else "unstable",
+        "message": tr.unstable or "",
+        "completed": bool(tr.completed),
+        "simulated_s": float(tr.t[-1]),
+    }
+    out.update({k: math.inf if m[k] is None else float(m[k]) for k in MOVEMENT})
+    out["movement_ended"] = bool(m["movement_ended"])
+    held = bool(tr.completed) and out["final_error_mm"] < REACHED_MM
+    if twin is None:
+        out.update(dict.fromkeys(DEVIATION))
+        out["twin_completed"] = None
+    else:
+        d = deviation(twin, tr)
+        et, pd = d["equal_time"], d["path_distance"]
+        out.update(
+            path_dev_max_mm=et["max_mm"],
+            path_dev_rms_mm=et["rms_mm"],
+            path_dist_max_mm=pd["max_mm"],
+            path_dist_rms_mm=pd["rms_mm"],
+            twin_completed=bool(twin.completed),
+        )
+        out.update({f"qdev_{i}_deg": v for i, v in enumerate(d["max_joint_dev_deg"].values(), 1)})
+        n = min(len(tr.t), len(twin.t))
+        out.update(push_peaks(np.linalg.norm(tr.x[:n] - twin.x[:n], axis=1) * 1e3, pushes))
+        if not twin.completed:
+            held = False
+            out["message"] = out["message"] or f"the unperturbed twin did not complete: {twin.unstable}"
+    out["held"] = held
     return out
