@@ -14,10 +14,17 @@ runs, k_lim searched at the run's own scenario (pose, family, cut-off, gains, fr
 `app.study.linear`; its row records `margin_fraction`, `k_lim` and the `nominal_scale` it
 ran with, and `linear_s`, the wall time the linearised loop took. With the spec's
 `linear_verdict` (or a margin fraction) the row has the linearised verdict at its own scale.
+
+A reaching run with pushes or obstacles is compared with its unperturbed twin, the same
+scenario without them, run on the same worker first. A worker keeps the last `TWIN_CACHE`
+traces of push-free reaching runs (keyed by their whole scenario), so the twin of a pushed
+run is usually the trace its push-free grid cell already recorded; a cached trace is the one
+a rerun would give (reset runs are bit-identical), so rows stay a function of (spec, run).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from dataclasses import dataclass
@@ -26,22 +33,25 @@ from typing import Any
 import numpy as np
 
 from app.experiments.margins import with_scale
-from app.experiments.metrics import record
+from app.experiments.metrics import Trace, record
+from app.experiments.reaching import unperturbed
 from app.runtime.sim import Simulation
 from app.scenario import Scenario, ScenarioError, parse, to_dict
 from app.study.linear import LinearCache, MarginError, verdict_columns
-from app.study.metrics import columns, push_columns, run_metrics
+from app.study.metrics import columns, push_columns, reach_metrics, run_metrics
 from app.study.samplers import (
     PoseInfo,
     draw_configuration,
     draw_factors,
     draw_pushes,
+    draw_reach,
     pose_info,
     scenario_seed,
 )
 from app.study.spec import Spec, apply, get_path
 
 DRAW_CACHE = 8  # samples whose draws a worker keeps (batches hold consecutive runs)
+TWIN_CACHE = 16  # push-free reaching traces a worker keeps (a sample's cells x variants)
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +78,7 @@ class Runner:
         self.sim = Simulation(parse(spec.base, f"{spec.source} [base]"))
         self._draws: dict[int, Draw] = {}
         self._poses: dict[tuple[float, ...], PoseInfo] = {}
+        self._twins: dict[str, Trace] = {}
         self.linear = LinearCache()  # its own model (~1 ms to build), used only when the spec asks
 
     def draw(self, sample: int) -> Draw:
@@ -87,6 +98,10 @@ class Runner:
             c = draw_configuration(s.configuration, s.seed, sample, self.sim.model, self.sim.plant)
             ov["robot.q0_deg"] = list(c.q0_deg)
             cols["configuration_tries"] = c.tries
+            if s.reach is not None:
+                r = draw_reach(s.reach, s.configuration, c, s.seed, sample, self.sim.model, self.sim.plant)
+                ov["reaching.target"] = list(r.target)
+                cols.update(r.columns())
         if s.pushes is not None:
             ov["push"] = draw_pushes(s.pushes, s.seed, sample)
         return Draw(ov, cols)
@@ -117,15 +132,38 @@ class Runner:
             scn = self._linearised(scn, self.spec.margin_fractions[self.spec.locate(run)[2]], row)
             norm = to_dict(scn)
             row.update(self._inputs(norm, d))
-            self.sim.reset(scn)
-            tr = record(self.sim, quiet=True)
-            row.update(run_metrics(tr, norm.get("push", [])))
+            if scn.mode == "reaching":
+                twin = self._twin(unperturbed(scn)) if scn.push or scn.obstacle else None
+                tr = self._record(scn)
+                row.update(reach_metrics(tr, twin, norm.get("push", [])))
+            else:
+                self.sim.reset(scn)
+                tr = record(self.sim, quiet=True)
+                row.update(run_metrics(tr, norm.get("push", [])))
         except (ScenarioError, MarginError) as e:
             row.update(status="error", message=str(e))
         except Exception as e:  # a run that raises is a row, never a crash of the study
             row.update(status="error", message=f"{type(e).__name__}: {e}")
         row["wall_s"] = time.perf_counter() - wall
         return row
+
+    def _record(self, scn: Scenario) -> Trace:
+        """The run of `scn`, kept as a twin when it has no pushes and no obstacles."""
+        if scn.push or scn.obstacle:
+            self.sim.reset(scn)
+            return record(self.sim, quiet=True)
+        return self._twin(scn)
+
+    def _twin(self, scn: Scenario) -> Trace:
+        key = json.dumps(to_dict(scn), sort_keys=True, default=str)
+        tr = self._twins.pop(key, None)  # (re-inserted: the cache drops the least recently used)
+        if tr is None:
+            if len(self._twins) >= TWIN_CACHE:
+                self._twins.pop(next(iter(self._twins)))
+            self.sim.reset(scn)
+            tr = record(self.sim, quiet=True)
+        self._twins[key] = tr
+        return tr
 
     def _linearised(self, scn: Scenario, fraction: float | None, row: dict[str, Any]) -> Scenario:
         """Resolve a margin fraction into the nominal scale, and add the linear verdict."""
@@ -162,6 +200,8 @@ class Runner:
                 "lambda_anisotropy": p.lambda_anisotropy,
             }
         )
+        if norm["mode"] == "reaching":
+            out.update(columns("reaching.target", norm["reaching"]["target"]))
         out.update(d.columns)
         out.update(push_columns(norm.get("push", [])))
         return out

@@ -7,6 +7,8 @@ A spec names a base scenario, a sample count and a seed, and what varies::
     seed = 1
     base = "../scenarios/regulation.toml"   # relative to the spec; or leave out for the defaults
     metric = "mean_std_mm"   # the deviation the summary ranks runs by (lower is better)
+    metrics = []             # more metric columns the summary reports the same way
+    by = ""                  # an input column: the summary adds win rates per tercile of it
     reference = "nonlinear"  # the variant the figures pair the others with (default: the first)
     batch = 0                # runs per task (0 = automatic)
     linear_verdict = false   # add the linearised loop's stability verdict to every row
@@ -16,6 +18,7 @@ A spec names a base scenario, a sample count and a seed, and what varies::
 
     [sample.configuration]   # q0 drawn per sample (built-in sampler, app.study.samplers)
     [sample.pushes]          # random pushes per sample (built-in sampler)
+    [sample.reach]           # a reaching base: a target per sample (built-in sampler)
 
     [factors]                # any scenario field path
     "controller.cutoff_hz" = { log_uniform = [10.0, 80.0] }   # drawn per sample
@@ -48,6 +51,15 @@ own observer (family, cut-off, gains, friction) at that run's own pose, from the
 closed loop linearised there (`app.experiments.margins.scale_limit`). `[study]
 linear_verdict = true` adds that linearised loop's stability verdict at every run's own
 settings to its row (`app.study.linear`).
+
+A reaching base (`mode = "reaching"`) needs `[sample.configuration]` (the start) and
+`[sample.reach]` (the target, `ReachSampler`); its rows carry the reaching metrics
+(`app.study.metrics.reach_metrics`), and a run with pushes is compared with its
+unperturbed twin: the same scenario without pushes and obstacles, run by the same worker
+(`app.study.runner`). "With and without pushes" is a grid level that empties them:
+`[grid.pushes] none = { push = [] }` beside `random = {}`. The linearised loop is the
+regulation law's at rest (`app.experiments.margins`), not the reaching law's along a
+path, so a reaching study takes neither `margin_fraction` nor `linear_verdict`.
 """
 
 from __future__ import annotations
@@ -72,6 +84,20 @@ MAX_RUNS = 100_000_000
 MAX_BATCH = 10_000
 # metric columns a summary can rank runs by (lower is better; app.study.metrics makes them)
 RANKABLE = ("mean_std_mm", "max_dev_mm", "rms_dev_mm", "max_push_peak_mm")
+# and a reaching study's (app.study.metrics.reach_metrics; lower is better for each)
+RANKABLE_REACHING = (
+    "path_dev_max_mm",
+    "path_dev_rms_mm",
+    "path_dist_max_mm",
+    "path_dist_rms_mm",
+    "final_error_mm",
+    "time_to_5mm_s",
+    "straightness",
+    "overshoot_mm",
+)
+# input columns a summary can split the pairs by (terciles), per mode
+SPLITTABLE = ("sigma_min_J_m_per_rad", "lambda_anisotropy")
+SPLITTABLE_REACHING = ("reach_distance_m", "lambda_change_rel", "lambda_path_ratio", "lambda_path_log_ratio")
 
 
 class SpecError(ValueError):
@@ -128,12 +154,26 @@ class PushSampler:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ReachSampler:
+    """A reach per sample: the target is the hand at a second configuration drawn with the
+    `[sample.configuration]` conditions (its own random stream), kept when the straight
+    distance from the start's hand is in `distance_m` (m). The start and the target both
+    pass the configuration sampler's checks; the conditions on the hand (x >= front_x_min,
+    z >= hand_z_min) are half-spaces, so the straight path between them meets them too."""
+
+    distance_m: tuple[float, float] = (0.25, 0.45)
+    max_tries: int = 10_000
+
+
+@dataclass(frozen=True, kw_only=True)
 class Spec:
     source: str  # the spec file, for messages
     text: str  # the file as written (copied into the output directory)
     samples: int
     seed: int
     metric: str
+    metrics: tuple[str, ...]  # more metrics the summary reports (after `metric`)
+    by: str  # input column the summary splits pairs by (terciles), or ""
     reference: str
     batch: int
     base: dict[str, Any]  # the base scenario as a document (to_dict shape)
@@ -145,6 +185,7 @@ class Spec:
     linear_verdict: bool
     configuration: ConfigurationSampler | None
     pushes: PushSampler | None
+    reach: ReachSampler | None
     digest: str  # sha256 of everything that decides the rows
 
     # ------------------------------------------------------------ the run index
@@ -360,6 +401,20 @@ def _pushes(cx: _Cx, v: Any, duration: float) -> PushSampler:
     return s
 
 
+def _reach(cx: _Cx, v: Any) -> ReachSampler:
+    w = "sample.reach"
+    t = cx.table(w, v, {"distance_m", "max_tries"})
+    kw: dict[str, Any] = {}
+    if "distance_m" in t:
+        lo, hi = cx.span(f"{w}.distance_m", t["distance_m"], 0.0, 5.0)
+        if lo <= 0.0:
+            raise cx.fail(f"{w}.distance_m", f"the shortest reach must be > 0, got {t['distance_m']!r}")
+        kw["distance_m"] = (lo, hi)
+    if "max_tries" in t:
+        kw["max_tries"] = cx.integer(f"{w}.max_tries", t["max_tries"], 1, 10_000_000)
+    return ReachSampler(**kw)
+
+
 def load(path: str | Path) -> Spec:
     """Read and validate a spec file; raises SpecError naming the file and the field."""
     p = Path(path)
@@ -382,7 +437,7 @@ def parse_spec(
     st = cx.table(
         "study",
         data.get("study", {}),
-        {"samples", "seed", "base", "metric", "reference", "batch", "linear_verdict"},
+        {"samples", "seed", "base", "metric", "metrics", "by", "reference", "batch", "linear_verdict"},
     )
     if "samples" not in st:
         raise cx.fail("study.samples", "required")
@@ -414,17 +469,23 @@ def parse_spec(
     inline = flatten(cx.table("base", data.get("base", {})))
     base_scn = _check_scenario(cx, "base", base_doc, inline)
     base_doc = to_dict(base_scn)
-    if base_scn.mode != "regulation":
-        raise cx.fail(
-            "base.mode",
-            "a study's metrics are regulation's (deviation from the hand's start); "
-            f"mode {base_scn.mode!r} is not supported yet",
-        )
+    reaching = base_scn.mode == "reaching"
 
     # samplers
-    sample = cx.table("sample", data.get("sample", {}), {"configuration", "pushes"})
+    sample = cx.table("sample", data.get("sample", {}), {"configuration", "pushes", "reach"})
     conf = _configuration(cx, sample["configuration"]) if "configuration" in sample else None
     pushes = _pushes(cx, sample["pushes"], base_scn.duration) if "pushes" in sample else None
+    reach = _reach(cx, sample["reach"]) if "reach" in sample else None
+    if reach is not None and not reaching:
+        raise cx.fail(
+            "sample.reach", f"draws reaching targets: the base's mode must be reaching, not {base_scn.mode!r}"
+        )
+    if reach is not None and conf is None:
+        raise cx.fail(
+            "sample.reach", "needs [sample.configuration]: its conditions draw the start and the target"
+        )
+    if reaching and conf is not None and reach is None:
+        raise cx.fail("sample.reach", "required: a reaching study that draws its start draws its target too")
 
     # factors and grids
     factors: list[Factor] = []
@@ -460,6 +521,8 @@ def parse_spec(
     linear_verdict = st.get("linear_verdict", False)
     if not isinstance(linear_verdict, bool):
         raise cx.fail("study.linear_verdict", f"must be true or false, got {linear_verdict!r}")
+    if reaching and linear_verdict:
+        raise cx.fail("study.linear_verdict", _NO_LINEAR_REACHING)
 
     # every override must give a valid scenario, alone and (for factors) at its bounds
     for f in factors:
@@ -473,10 +536,32 @@ def parse_spec(
         scn = _check_scenario(cx, f"variants.{n}", base_doc, ov)
         if frac is not None and scn.controller.observer == "off":
             raise cx.fail(f"variants.{n}.margin_fraction", "needs an observer (controller.observer is off)")
+        if frac is not None and reaching:
+            raise cx.fail(f"variants.{n}.margin_fraction", _NO_LINEAR_REACHING)
+        if scn.mode != base_scn.mode:
+            raise cx.fail(f"variants.{n}.mode", "a study has one mode, its base's: set it in [base]")
+    for g in grids:
+        for lvl, ov in g.levels:
+            if _check_scenario(cx, f"grid.{g.name}.{lvl}", base_doc, ov).mode != base_scn.mode:
+                raise cx.fail(
+                    f"grid.{g.name}.{lvl}.mode", "a study has one mode, its base's: set it in [base]"
+                )
 
-    metric = st.get("metric", "mean_std_mm")
-    if metric not in RANKABLE:
-        raise cx.fail("study.metric", f"must be one of {', '.join(RANKABLE)}, got {metric!r}")
+    rankable = RANKABLE_REACHING if reaching else RANKABLE
+    metric = st.get("metric", rankable[0])
+    if metric not in rankable:
+        raise cx.fail("study.metric", f"must be one of {', '.join(rankable)}, got {metric!r}")
+    more = st.get("metrics", [])
+    if not isinstance(more, list):
+        raise cx.fail("study.metrics", f"must be a list of metric names, got {more!r}")
+    for i, m in enumerate(more):
+        if m not in rankable:
+            raise cx.fail(f"study.metrics[{i}]", f"must be one of {', '.join(rankable)}, got {m!r}")
+    metrics = tuple(dict.fromkeys(m for m in more if m != metric))
+    by = st.get("by", "")
+    splittable = SPLITTABLE_REACHING + SPLITTABLE if reaching else SPLITTABLE
+    if by != "" and by not in splittable:
+        raise cx.fail("study.by", f"must be one of {', '.join(splittable)}, got {by!r}")
     names = [n for n, _ in variants]
     reference = st.get("reference", names[0])
     if reference not in names:
@@ -494,6 +579,8 @@ def parse_spec(
     }
     if any(f is not None for f in fractions) or linear_verdict:  # (older specs keep their digest)
         spec_wo.update(margin_fractions=list(fractions), linear_verdict=linear_verdict)
+    if reach is not None:
+        spec_wo["reach"] = reach.__dict__
     digest = hashlib.sha256(json.dumps(spec_wo, sort_keys=True, default=list).encode()).hexdigest()
     spec = Spec(
         source=source,
@@ -501,6 +588,8 @@ def parse_spec(
         samples=samples,
         seed=seed,
         metric=metric,
+        metrics=metrics,
+        by=by,
         reference=reference,
         batch=batch,
         base=base_doc,
@@ -512,11 +601,18 @@ def parse_spec(
         linear_verdict=linear_verdict,
         configuration=conf,
         pushes=pushes,
+        reach=reach,
         digest=digest,
     )
     if spec.n_runs > MAX_RUNS:
         raise cx.fail("study.samples", f"{spec.n_runs} runs exceed the limit of {MAX_RUNS}")
     return spec
+
+
+_NO_LINEAR_REACHING = (
+    "the linearised loop is the regulation law's at rest (app.experiments.margins), "
+    "not the reaching law's along the path: not available for a reaching study"
+)
 
 
 def _margin_fraction(cx: _Cx, name: str, ov: dict[str, Any]) -> float | None:
