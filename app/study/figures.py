@@ -1,6 +1,9 @@
 """A study's figures (matplotlib, Agg): CDF per variant, paired scatter, win/loss over the pose.
 
-The paired figures put the spec's reference variant against each other variant.
+The paired figures put the spec's reference variant against each other variant. Rows whose
+metric is null (not applicable: a reaching run without pushes has no deviation from its
+twin) are left out. A reaching study's win/loss figure is drawn over the reach (the
+relative change of Lambda from start to target, and the reach distance) as well.
 """
 
 from __future__ import annotations
@@ -25,10 +28,14 @@ def _value(r: dict[str, Any], metric: str) -> float:
     return float(r[metric]) if r.get("held") else math.inf
 
 
+def _ran(r: dict[str, Any], metric: str) -> bool:
+    return r.get("status") in RAN and r.get(metric) is not None
+
+
 def cdf(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, _ in spec.variants:
-        v = np.sort([_value(r, spec.metric) for r in rows if r["variant"] == name and r.get("status") in RAN])
+        v = np.sort([_value(r, spec.metric) for r in rows if r["variant"] == name and _ran(r, spec.metric)])
         if not len(v):
             continue
         held = v[np.isfinite(v)]
@@ -47,12 +54,14 @@ def cdf(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path:
     return path
 
 
-def _pairs(rows: list[dict[str, Any]], a: str, b: str) -> list[tuple[dict[str, Any], dict[str, Any]]]:
-    kb = {(r["sample"], r["cell"]): r for r in rows if r["variant"] == b and r.get("status") in RAN}
+def _pairs(
+    rows: list[dict[str, Any]], a: str, b: str, metric: str
+) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    kb = {(r["sample"], r["cell"]): r for r in rows if r["variant"] == b and _ran(r, metric)}
     return [
         (r, kb[(r["sample"], r["cell"])])
         for r in rows
-        if r["variant"] == a and r.get("status") in RAN and (r["sample"], r["cell"]) in kb
+        if r["variant"] == a and _ran(r, metric) and (r["sample"], r["cell"]) in kb
     ]
 
 
@@ -62,7 +71,11 @@ def paired_scatter(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path |
         return None
     fig, axes = plt.subplots(1, len(others), figsize=(4.2 * len(others), 4.2), squeeze=False)
     for ax, other in zip(axes[0], others, strict=True):
-        pr = [(x, y) for x, y in _pairs(rows, spec.reference, other) if x.get("held") and y.get("held")]
+        pr = [
+            (x, y)
+            for x, y in _pairs(rows, spec.reference, other, spec.metric)
+            if x.get("held") and y.get("held")
+        ]
         if pr:
             xa = np.array([float(p[0][spec.metric]) for p in pr])
             ya = np.array([float(p[1][spec.metric]) for p in pr])
@@ -82,10 +95,26 @@ def paired_scatter(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path |
     return path
 
 
-def win_loss(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path | None:
-    """Who wins, per configuration (sample), over sigma_min(J) and the anisotropy of
-    Lambda(q0): the colour is the fraction of that configuration's pairs (its grid cells)
-    the reference wins, ties counted half."""
+POSE_AXES = (
+    ("sigma_min_J_m_per_rad", "sigma_min(J) at q0 (m/rad)", "linear"),
+    ("lambda_anisotropy", "anisotropy of Lambda(q0) (max/min eigenvalue)", "log"),
+)
+REACH_AXES = (
+    ("lambda_change_rel", "||Lambda(q_T) - Lambda(q_0)||_F / ||Lambda(q_0)||_F", "log"),
+    ("reach_distance_m", "reach distance (m)", "linear"),
+)
+
+
+def win_loss(
+    rows: list[dict[str, Any]],
+    spec: Spec,
+    path: Path,
+    axes_: tuple[tuple[str, str, str], tuple[str, str, str]] = POSE_AXES,
+) -> Path | None:
+    """Who wins, per configuration (sample), over two of its input columns (default:
+    sigma_min(J) and the anisotropy of Lambda(q0)): the colour is the fraction of that
+    configuration's pairs (its grid cells) the reference wins, ties counted half."""
+    (xc, xl, xs), (yc, yl, ys) = axes_
     others = [n for n, _ in spec.variants if n != spec.reference]
     if not others:
         return None
@@ -93,10 +122,10 @@ def win_loss(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path | None:
     for ax, other in zip(axes[0], others, strict=True):
         per: dict[int, list[float]] = {}
         pose: dict[int, tuple[float, float]] = {}
-        for x, y in _pairs(rows, spec.reference, other):
+        for x, y in _pairs(rows, spec.reference, other, spec.metric):
             vx, vy = _value(x, spec.metric), _value(y, spec.metric)
             per.setdefault(x["sample"], []).append(1.0 if vx < vy else 0.0 if vx > vy else 0.5)
-            pose[x["sample"]] = (x["sigma_min_J_m_per_rad"], x["lambda_anisotropy"])
+            pose[x["sample"]] = (x[xc], x[yc])
         if per:
             keys = sorted(per)
             p = np.array([pose[k] for k in keys])
@@ -113,9 +142,10 @@ def win_loss(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path | None:
                 linewidths=0.3,
             )
             fig.colorbar(sc, ax=ax, label=f"fraction of pairs {spec.reference} wins")
-            ax.set_yscale("log")
-        ax.set_xlabel("sigma_min(J) at q0 (m/rad)")
-        ax.set_ylabel("anisotropy of Lambda(q0) (max/min eigenvalue)")
+            ax.set_xscale(xs)
+            ax.set_yscale(ys)
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
         ax.set_title(f"{spec.reference} vs {other}: {len(per)} configurations", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
@@ -130,4 +160,6 @@ def write_all(rows: list[dict[str, Any]], spec: Spec, out: Path) -> list[Path]:
         paired_scatter(rows, spec, out / "fig_paired.png"),
         win_loss(rows, spec, out / "fig_win_loss.png"),
     ]
+    if spec.reach is not None:
+        paths.append(win_loss(rows, spec, out / "fig_win_loss_reach.png", REACH_AXES))
     return [p for p in paths if p is not None]

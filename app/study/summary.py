@@ -15,6 +15,12 @@
 - Paired win rate of A over B: over the (sample, cell) pairs where both ran, the fraction
   A wins, ties counted half; its 95 % interval is the percentile bootstrap over pairs
   (`BOOTSTRAP` resamples, seeded with the spec's seed).
+- A row whose metric is null does not have it (a reaching run without pushes has no
+  deviation from its unperturbed twin: it is that twin): it is left out of that metric's
+  statistics and pairs, as if it had not run.
+- The spec's `metric` gives the main tables; each of its `metrics` gets the same tables
+  under `metrics`; with `by`, the pairs are also split by terciles of that input column
+  (edges: the 1/3 and 2/3 empirical quantiles over the samples), under `by`.
 """
 
 from __future__ import annotations
@@ -30,6 +36,10 @@ from app.study.spec import Spec
 BOOTSTRAP = 2000
 BOOTSTRAP_CHUNK = 200  # resamples drawn at once (memory)
 RAN = ("ok", "unstable")
+HELD_MEANS = {
+    "regulation": "the run completed and the hand stayed within 50 mm of its start on every axis",
+    "reaching": "the run (and its unperturbed twin) completed and the hand ended within 50 mm of the target",
+}
 
 
 def _metric_values(rows: list[dict[str, Any]], metric: str) -> np.ndarray:
@@ -46,8 +56,13 @@ def _num(x: float) -> float | None:
     return None if not math.isfinite(x) else float(x)
 
 
+def _ran(rows: list[dict[str, Any]], metric: str) -> list[dict[str, Any]]:
+    """The rows that ran and have `metric`."""
+    return [r for r in rows if r.get("status") in RAN and r.get(metric) is not None]
+
+
 def variant_stats(rows: list[dict[str, Any]], metric: str) -> dict[str, Any]:
-    ran = [r for r in rows if r.get("status") in RAN]
+    ran = _ran(rows, metric)
     v = _metric_values(ran, metric)
     out: dict[str, Any] = {
         "runs": len(rows),
@@ -77,12 +92,8 @@ def variant_stats(rows: list[dict[str, Any]], metric: str) -> dict[str, Any]:
 
 def paired(a: list[dict[str, Any]], b: list[dict[str, Any]], metric: str, seed: int) -> dict[str, Any]:
     """Win rate of A over B over their common (sample, cell) pairs, with a bootstrap 95 % CI."""
-    kb = {(r["sample"], r["cell"]): r for r in b if r.get("status") in RAN}
-    pairs = [
-        (r, kb[(r["sample"], r["cell"])])
-        for r in a
-        if r.get("status") in RAN and (r["sample"], r["cell"]) in kb
-    ]
+    kb = {(r["sample"], r["cell"]): r for r in _ran(b, metric)}
+    pairs = [(r, kb[(r["sample"], r["cell"])]) for r in _ran(a, metric) if (r["sample"], r["cell"]) in kb]
     if not pairs:
         return {"pairs": 0, "a_wins": 0, "b_wins": 0, "ties": 0, "win_rate": None, "ci95": [None, None]}
     va = _metric_values([p[0] for p in pairs], metric)
@@ -105,16 +116,49 @@ def paired(a: list[dict[str, Any]], b: list[dict[str, Any]], metric: str, seed: 
     }
 
 
-def block(rows: list[dict[str, Any]], spec: Spec) -> dict[str, Any]:
+def block(rows: list[dict[str, Any]], spec: Spec, metric: str | None = None) -> dict[str, Any]:
+    """Per variant and per pair of variants, on `metric` (default: the spec's)."""
+    m = spec.metric if metric is None else metric
     names = [n for n, _ in spec.variants]
     by = {n: [r for r in rows if r["variant"] == n] for n in names}
     return {
-        "variants": {n: variant_stats(by[n], spec.metric) for n in names},
+        "variants": {n: variant_stats(by[n], m) for n in names},
         "pairs": [
-            {"a": x, "b": y, **paired(by[x], by[y], spec.metric, spec.seed)}
+            {"a": x, "b": y, **paired(by[x], by[y], m, spec.seed)}
             for x, y in itertools.combinations(names, 2)
         ],
     }
+
+
+def blocks(rows: list[dict[str, Any]], spec: Spec, metric: str) -> dict[str, Any]:
+    """`block` over all rows ("overall") and, with more than one grid cell, per cell ("cells")."""
+    cells = [c[0] for c in spec.cells]
+    out: dict[str, Any] = {"overall": block(rows, spec, metric)}
+    if len(cells) > 1:
+        out["cells"] = {c: block([r for r in rows if r["cell"] == c], spec, metric) for c in cells}
+    return out
+
+
+def terciles(rows: list[dict[str, Any]], spec: Spec) -> dict[str, Any]:
+    """The spec's metric's `blocks` per tercile of the input column `spec.by` (per sample)."""
+    per_sample = {r["sample"]: float(r[spec.by]) for r in rows if r.get(spec.by) is not None}
+    if not per_sample:
+        return {"column": spec.by, "edges": None, "terciles": []}
+    v = np.array(sorted(per_sample.values()))
+    e1, e2 = _quantile(v, 1 / 3), _quantile(v, 2 / 3)
+    out = []
+    for lo, hi, name in ((-math.inf, e1, "low"), (e1, e2, "middle"), (e2, math.inf, "high")):
+        samples = {k for k, x in per_sample.items() if lo < x <= hi}
+        sel = [r for r in rows if r["sample"] in samples]
+        out.append(
+            {
+                "tercile": name,
+                "range": [float(v[0]) if lo == -math.inf else lo, float(v[-1]) if hi == math.inf else hi],
+                "samples": len(samples),
+                **blocks(sel, spec, spec.metric),
+            }
+        )
+    return {"column": spec.by, "edges": [e1, e2], "terciles": out}
 
 
 def summarize(
@@ -127,7 +171,6 @@ def summarize(
 ) -> dict[str, Any]:
     """The summary of `rows`; `samples` < spec.samples when `--limit` ran only the first ones."""
     n = spec.samples if samples is None else samples
-    cells = [c[0] for c in spec.cells]
     statuses: dict[str, int] = {}
     for r in rows:
         statuses[r.get("status", "?")] = statuses.get(r.get("status", "?"), 0) + 1
@@ -135,6 +178,7 @@ def summarize(
         "spec": spec.source,
         "spec_sha256": spec.digest,
         "metric": spec.metric,
+        "held_means": HELD_MEANS["reaching" if spec.base.get("mode") == "reaching" else "regulation"],
         "complete": complete,
         "runs": len(rows),
         "runs_planned": n * spec.runs_per_sample,
@@ -142,10 +186,12 @@ def summarize(
         "samples_in_spec": spec.samples,
         "status": statuses,
         "versions": versions,
-        "overall": block(rows, spec),
+        **blocks(rows, spec, spec.metric),
     }
-    if len(cells) > 1:
-        out["cells"] = {c: block([r for r in rows if r["cell"] == c], spec) for c in cells}
+    if spec.metrics:
+        out["metrics"] = {m: blocks(rows, spec, m) for m in spec.metrics}
+    if spec.by:
+        out["by"] = terciles(rows, spec)
     return out
 
 
@@ -175,14 +221,21 @@ def markdown(s: dict[str, Any]) -> str:
         + ", ".join(f"{k} {v}" for k, v in sorted(s["status"].items()))
         + ".",
         f"Metric: `{s['metric']}` (lower is better); a run that did not hold counts as worse than any "
-        "that held (inf in the median and p90).",
+        "that held (inf in the median and p90). Held: " + s.get("held_means", HELD_MEANS["regulation"]) + ".",
         "",
     ]
 
-    def add(title: str, b: dict[str, Any]) -> None:
+    def add(title: str, b: dict[str, Any], level: str = "##") -> None:
+        if (
+            b["variants"]
+            and not any(v["ran"] for v in b["variants"].values())
+            and any(v["runs"] for v in b["variants"].values())
+        ):  # runs, none with this metric (a reaching cell without pushes has no twin deviation)
+            lines.extend([f"{level} {title}", "", "No run in it has this metric.", ""])
+            return
         lines.extend(
             [
-                f"## {title}",
+                f"{level} {title}",
                 "",
                 "| variant | runs | held | median | p90 | linear stable | completed | median (completed) "
                 "| p90 (completed) | unstable | errors | failed |",
@@ -218,6 +271,19 @@ def markdown(s: dict[str, Any]) -> str:
     add("All runs", s["overall"])
     for c, b in s.get("cells", {}).items():
         add(f"Cell {c}", b)
+    for m, bs in s.get("metrics", {}).items():
+        add(f"`{m}`: all runs", bs["overall"])
+        for c, b in bs.get("cells", {}).items():
+            add(f"`{m}`: cell {c}", b, "###")
+    by = s.get("by")
+    if by and by["terciles"]:
+        lines.extend([f"## `{s['metric']}` by terciles of `{by['column']}`", ""])
+        for t in by["terciles"]:
+            lo, hi = t["range"]
+            head = f"{t['tercile']} tercile, {by['column']} {lo:.3g} to {hi:.3g}, {t['samples']} samples"
+            add(head, t["overall"], "###")
+            for c, b in t.get("cells", {}).items():
+                add(f"{head}: cell {c}", b, "####")
     v = s["versions"]
     lines.append("Versions: " + ", ".join(f"{k} {x}" for k, x in v.items()) + ".")
     return "\n".join(lines) + "\n"
