@@ -188,7 +188,7 @@ class Store:
         path = self.chunks / f"part-{self._seq:07d}.parquet"
         self._seq += 1
         tmp = path.with_suffix(".tmp")
-        pq.write_table(pa.Table.from_pylist(rows), tmp)
+        pq.write_table(table(rows), tmp)
         os.replace(tmp, path)
         self._dirty = True
         if time.monotonic() - self._last > CONSOLIDATE_EVERY_S:
@@ -218,6 +218,14 @@ class Store:
         self._last = time.monotonic()
         self._dirty = False
         return t
+
+
+def table(rows: list[dict[str, Any]]) -> pa.Table:
+    """The rows as a table with every column any of them has (null where a row has none):
+    `pa.Table.from_pylist` alone takes the columns of the first row only, and a batch's rows
+    differ (a reaching run without pushes has no push columns, a paper-settings run no k_lim)."""
+    names = list(dict.fromkeys(k for r in rows for k in r))
+    return pa.Table.from_pylist([{k: r.get(k) for k in names} for r in rows])
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
