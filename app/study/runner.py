@@ -14,6 +14,12 @@ runs, k_lim searched at the run's own scenario (pose, family, cut-off, gains, fr
 `app.study.linear`; its row records `margin_fraction`, `k_lim` and the `nominal_scale` it
 ran with, and `linear_s`, the wall time the linearised loop took. With the spec's
 `linear_verdict` (or a margin fraction) the row has the linearised verdict at its own scale.
+A reaching run's k_lim is the smaller of the loop's at rest at the start and at the target
+configuration (`k_lim_start`, `k_lim_target`): the linearised loop is the regulation law's, so
+the scenario's PD gains (the paper's K = 4 N/m, B = 0.001 N s/m in scenarios/reaching.toml,
+next to the reaching law's 12.5 s^-2 x 0.5-3 kg) stand in for the reaching law, which at rest
+at either end commands no force; the observer's fast modes, which k_lim is about, are far
+above both outer loops. No linearised verdict is added to a reaching row.
 
 A reaching run with pushes or obstacles is compared with its unperturbed twin, the same
 scenario without them, run on the same worker first. A worker keeps the last `TWIN_CACHE`
@@ -27,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -60,6 +66,7 @@ class Draw:
 
     overrides: dict[str, Any]
     columns: dict[str, Any]
+    q_target_deg: tuple[float, ...] | None = None  # a reach's target configuration
 
 
 def key_columns(spec: Spec, run: int) -> dict[str, Any]:
@@ -94,6 +101,7 @@ class Runner:
         ov = draw_factors(s.factors, s.seed, sample)
         ov["seed"] = scenario_seed(s.seed, sample)
         cols: dict[str, Any] = {}
+        q_target: tuple[float, ...] | None = None
         if s.configuration is not None:
             c = draw_configuration(s.configuration, s.seed, sample, self.sim.model, self.sim.plant)
             ov["robot.q0_deg"] = list(c.q0_deg)
@@ -102,9 +110,10 @@ class Runner:
                 r = draw_reach(s.reach, s.configuration, c, s.seed, sample, self.sim.model, self.sim.plant)
                 ov["reaching.target"] = list(r.target)
                 cols.update(r.columns())
+                q_target = r.q_target_deg
         if s.pushes is not None:
             ov["push"] = draw_pushes(s.pushes, s.seed, sample)
-        return Draw(ov, cols)
+        return Draw(ov, cols, q_target)
 
     def pose(self, q0_deg: tuple[float, ...]) -> PoseInfo:
         p = self._poses.get(q0_deg)
@@ -129,7 +138,7 @@ class Runner:
         try:
             doc, d = self.document(run)
             scn = parse(doc, f"{self.spec.source} run {run}")
-            scn = self._linearised(scn, self.spec.margin_fractions[self.spec.locate(run)[2]], row)
+            scn = self._linearised(scn, self.spec.margin_fractions[self.spec.locate(run)[2]], row, d)
             norm = to_dict(scn)
             row.update(self._inputs(norm, d))
             if scn.mode == "reaching":
@@ -165,11 +174,23 @@ class Runner:
         self._twins[key] = tr
         return tr
 
-    def _linearised(self, scn: Scenario, fraction: float | None, row: dict[str, Any]) -> Scenario:
+    def _linearised(self, scn: Scenario, fraction: float | None, row: dict[str, Any], d: Draw) -> Scenario:
         """Resolve a margin fraction into the nominal scale, and add the linear verdict."""
         if fraction is None and not self.spec.linear_verdict:
             return scn
         t0 = time.perf_counter()
+        if scn.mode == "reaching":
+            assert fraction is not None  # the spec refuses linear_verdict for reaching
+            if d.q_target_deg is None:
+                raise MarginError("a reaching run's k_lim needs the target configuration of [sample.reach]")
+            at_target = replace(scn, robot=replace(scn.robot, q0_deg=d.q_target_deg))
+            k0, k1 = self.linear.k_lim(scn), self.linear.k_lim(at_target)
+            k = min(k0, k1)
+            scn = with_scale(scn, fraction * k)
+            row.update(margin_fraction=fraction, k_lim=k, k_lim_start=k0, k_lim_target=k1)
+            row["nominal_scale"] = float(scn.controller.nominal_scale)
+            row["linear_s"] = time.perf_counter() - t0
+            return scn
         if fraction is not None:
             k = self.linear.k_lim(scn)
             scn = with_scale(scn, fraction * k)

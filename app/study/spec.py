@@ -58,8 +58,10 @@ A reaching base (`mode = "reaching"`) needs `[sample.configuration]` (the start)
 unperturbed twin: the same scenario without pushes and obstacles, run by the same worker
 (`app.study.runner`). "With and without pushes" is a grid level that empties them:
 `[grid.pushes] none = { push = [] }` beside `random = {}`. The linearised loop is the
-regulation law's at rest (`app.experiments.margins`), not the reaching law's along a
-path, so a reaching study takes neither `margin_fraction` nor `linear_verdict`.
+regulation law's at rest (`app.experiments.margins`), not the reaching law's along a path:
+a reaching variant's `margin_fraction` sets c = f min(k_lim at the start, k_lim at the
+target), each of that loop at rest at that end of the reach with the scenario's own PD gains
+standing in for the reaching law (app.study.runner); `linear_verdict` is refused.
 """
 
 from __future__ import annotations
@@ -536,8 +538,19 @@ def parse_spec(
         scn = _check_scenario(cx, f"variants.{n}", base_doc, ov)
         if frac is not None and scn.controller.observer == "off":
             raise cx.fail(f"variants.{n}.margin_fraction", "needs an observer (controller.observer is off)")
-        if frac is not None and reaching:
-            raise cx.fail(f"variants.{n}.margin_fraction", _NO_LINEAR_REACHING)
+        if (
+            frac is not None
+            and reaching
+            and scn.controller.observer == "lumped"
+            and scn.lumped.from_pose != "none"
+        ):
+            raise cx.fail(
+                f"variants.{n}.margin_fraction",
+                "a reach's k_lim is also taken at the target, where a model from the start pose "
+                "(observer.lumped.from_pose) is not that pose's: give the masses (from_pose = none)",
+            )
+        if frac is not None and reaching and conf is None:
+            raise cx.fail(f"variants.{n}.margin_fraction", "a reaching study's k_lim needs [sample.reach]")
         if scn.mode != base_scn.mode:
             raise cx.fail(f"variants.{n}.mode", "a study has one mode, its base's: set it in [base]")
     for g in grids:
@@ -610,8 +623,8 @@ def parse_spec(
 
 
 _NO_LINEAR_REACHING = (
-    "the linearised loop is the regulation law's at rest (app.experiments.margins), "
-    "not the reaching law's along the path: not available for a reaching study"
+    "the linearised loop is the regulation law's at rest (app.experiments.margins), not the "
+    "reaching law's along the path: a reaching study takes margin_fraction (k_lim at both ends) only"
 )
 
 
