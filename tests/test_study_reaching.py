@@ -20,16 +20,19 @@ from app.model import ArmModel
 from app.paths import ROOT, SCENARIOS
 from app.plant import Plant
 from app.scenario import Scenario, parse
+from app.scenario import load as load_scenario
 from app.study.cli import main
 from app.study.runner import Runner
 from app.study.samplers import draw_configuration, draw_reach
 from app.study.spec import ConfigurationSampler, ReachSampler, parse_spec
 
-# 2 reaches x {no pushes, 2 pushes} x 2 variants = 8 runs of 0.6 s
+# 2 reaches x {no pushes, 2 pushes} x 2 variants = 8 runs of 0.6 s; a batch is a sample's
+# 4 runs, so it starts with a run without pushes (whose row has no push columns)
 SMALL = f"""
 [study]
 samples = 2
 seed = 5
+batch = 4
 base = "{SCENARIOS / "reaching.toml"}"
 metric = "path_dev_max_mm"
 metrics = ["final_error_mm", "straightness"]
@@ -104,6 +107,9 @@ def test_reaching_rows_summary_and_figures(one_worker: Path) -> None:
         if pushed:
             assert r["path_dev_max_mm"] > 0 and r["path_dev_rms_mm"] <= r["path_dev_max_mm"]
             assert r["push1_magnitude_N"] >= 40.0 and r["push1_peak_mm"] <= r["path_dev_max_mm"]
+            assert r["qdev_1_deg"] is not None and r["push2_start_s"] >= r["push1_start_s"]
+        else:
+            assert r["push1_magnitude_N"] is None and r["qdev_1_deg"] is None
     import json
 
     s = json.loads((one_worker / "summary.json").read_text())
@@ -167,6 +173,33 @@ def test_a_push_of_zero_newtons_deviates_zero(tmp_path: Path) -> None:
         assert r["path_dev_max_mm"] == 0.0 and r["path_dist_max_mm"] == 0.0 and r["qdev_2_deg"] == 0.0
 
 
+def test_equal_margin_takes_the_smaller_k_lim_of_the_two_ends(tmp_path: Path) -> None:
+    from app.experiments.margins import scale_limit
+    from app.study.linear import MARGIN_BISECT_STEPS
+
+    text = SMALL.replace("samples = 2", "samples = 1").replace(
+        '[variants.nonlinear]\n"controller.observer" = "nonlinear"',
+        '[variants.nonlinear]\n"controller.observer" = "nonlinear"\nmargin_fraction = 0.5',
+    )
+    out = tmp_path / "margin"
+    assert main([str(_spec(tmp_path, text)), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    rows = [r for r in _rows(out) if r["variant"] == "nonlinear"]
+    assert len(rows) == 2 and all(r["status"] == "ok" for r in rows)
+    r = rows[0]
+    assert r["k_lim"] == min(r["k_lim_start"], r["k_lim_target"]) and r["nominal_scale"] == 0.5 * r["k_lim"]
+    assert all(x["k_lim"] == r["k_lim"] for x in rows)  # one reach, one k_lim, pushes or not
+    # k_lim at the target, searched here directly: the start's scenario with q0 at q_T
+    scn = load_scenario(SCENARIOS / "reaching.toml")
+    scn = replace(
+        scn,
+        robot=replace(scn.robot, q0_deg=tuple(r[f"qT_{i}_deg"] for i in range(1, 8))),
+        controller=replace(scn.controller, observer="nonlinear"),
+    )
+    k, _ = scale_limit(scn, ArmModel.from_urdf(), steps=MARGIN_BISECT_STEPS)
+    assert k == r["k_lim_target"]
+    assert next(x for x in _rows(out) if x["variant"] == "lumped")["k_lim"] is None
+
+
 def test_reach_sampler_guarantees() -> None:
     c = ConfigurationSampler(sigma_min=0.06, front_x_min=0.15, hand_z_min=0.2, contact_margin=0.01)
     rs = ReachSampler(distance_m=(0.3, 0.4))
@@ -220,10 +253,10 @@ def test_reach_sampler_guarantees() -> None:
         ),
         (
             (
-                '[variants.nonlinear]\n"controller.observer" = "nonlinear"',
-                "[variants.nonlinear]\nmargin_fraction = 0.5",
+                '"observer.lumped.from_pose" = "none"',
+                '"observer.lumped.from_pose" = "diag"\nmargin_fraction = 0.5',
             ),
-            "variants.nonlinear.margin_fraction",
+            "variants.lumped.margin_fraction",
         ),
         (("[base]\n", '[base]\nmode = "regulation"\n'), "sample.reach"),
         (
