@@ -34,6 +34,7 @@ def _ran(r: dict[str, Any], metric: str) -> bool:
 
 def cdf(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4.5))
+    positive = False
     for name, _ in spec.variants:
         v = np.sort([_value(r, spec.metric) for r in rows if r["variant"] == name and _ran(r, spec.metric)])
         if not len(v):
@@ -41,7 +42,8 @@ def cdf(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path:
         held = v[np.isfinite(v)]
         if len(held):  # the curve tops out at the held fraction: the rest did not hold
             ax.step(held, np.arange(1, len(held) + 1) / len(v), where="post", label=f"{name} ({len(v)} runs)")
-    ax.set_xscale("log")
+            positive = positive or bool((held > 0).any())
+    ax.set_xscale("log" if positive else "linear")  # (a log axis of zeros only has no range)
     ax.set_xlabel(f"{spec.metric} (runs that held)")
     ax.set_ylabel("fraction of runs")
     ax.set_ylim(0, 1.02)
@@ -82,8 +84,9 @@ def paired_scatter(rows: list[dict[str, Any]], spec: Spec, path: Path) -> Path |
             ax.scatter(xa, ya, s=8, alpha=0.6)
             lo, hi = min(xa.min(), ya.min()), max(xa.max(), ya.max())
             ax.plot([lo, hi], [lo, hi], color="0.4", lw=0.8, ls="--")
-            ax.set_xscale("log")
-            ax.set_yscale("log")
+            if hi > 0:
+                ax.set_xscale("log")
+                ax.set_yscale("log")
         ax.set_xlabel(f"{spec.reference}: {spec.metric}")
         ax.set_ylabel(f"{other}: {spec.metric}")
         ax.set_title(f"pairs that both held: {len(pr)}", fontsize=9)
