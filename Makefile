@@ -51,8 +51,12 @@ reproduce: setup
 # The fair comparison across the workspace (studies/fair.toml, 9600 runs), then the README's
 # study tables printed from out/study/fair/summary.json (scripts/fair_tables.py).
 # With STUDY_WORKERS=2 on 2 shared cores it took 17 min (README, "Reproducing the paper").
+# Then reaching across the workspace (studies/reaching.toml, 1600 runs of 1.5 s) and its
+# tables (scripts/reaching_tables.py; docs/REPRODUCTION.md, "Reaching across the workspace").
 STUDY_WORKERS ?= 2
 study: setup
-	rm -rf out/study/fair
+	rm -rf out/study/fair out/study/reaching
 	$(BIN)/tsdob study studies/fair.toml --workers $(STUDY_WORKERS) --out out/study/fair
 	$(BIN)/python scripts/fair_tables.py out/study/fair
+	$(BIN)/tsdob study studies/reaching.toml --workers $(STUDY_WORKERS) --out out/study/reaching
+	$(BIN)/python scripts/reaching_tables.py out/study/reaching
