@@ -283,12 +283,51 @@ def test_a_bad_reaching_spec_is_one_line_naming_file_and_field_exit_2(
     assert not (tmp_path / "never").exists()
 
 
-def test_the_canonical_reaching_spec_is_valid() -> None:
+def test_the_canonical_reaching_spec_runs_end_to_end_and_its_tables_print(tmp_path: Path) -> None:
+    """studies/reaching.toml itself, cut to one reach of 0.6 s; then scripts/reaching_tables.py."""
     from app.study.spec import load
 
-    spec = load(ROOT / "studies" / "reaching.toml")
+    path = ROOT / "studies" / "reaching.toml"
+    spec = load(path)
     assert spec.samples >= 100 and spec.reach is not None and spec.pushes is not None
-    assert {n for n, _ in spec.variants} == {"lumped_paper", "nonlinear"}
+    assert spec.pushes.count == 3 and spec.pushes.force_N == (40.0, 80.0)
+    assert {n for n, _ in spec.variants} == {
+        "lumped_paper",
+        "nonlinear",
+        "lumped_paper_margin",
+        "nonlinear_margin",
+    }
     assert [c[0] for c in spec.cells] == ["pushes=none", "pushes=random"]
-    base = replace(parse(spec.base), push=())
-    assert base.mode == "reaching" and base.obstacle == ()
+    assert parse(spec.base).mode == "reaching" and parse(spec.base).obstacle == ()
+    cluster = load(ROOT / "studies" / "reaching_cluster.toml")  # the documented cluster size
+    assert cluster.samples == 10 * spec.samples and cluster.n_runs == 3 * 10 * spec.n_runs
+    text = path.read_text()
+    for old, new in (
+        ("samples = 200", "samples = 1"),
+        ("obstacle = []", "obstacle = []\nduration = 0.6"),
+        ("window_s = [0.05, 1.0]", "window_s = [0.05, 0.55]"),
+        ('base = "../scenarios/reaching.toml"', f'base = "{SCENARIOS / "reaching.toml"}"'),
+    ):
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    out = tmp_path / "canonical"
+    assert (
+        main(
+            [str(_spec(tmp_path, text, "reaching_tiny.toml")), "--out", str(out), "--workers", "1", "--quiet"]
+        )
+        == 0
+    )
+    rows = _rows(out)
+    assert len(rows) == 8 and all(r["status"] in ("ok", "unstable") for r in rows)
+    for r in rows:
+        if r["variant"].endswith("_margin"):
+            assert r["nominal_scale"] == 0.5 * r["k_lim"] and r["k_lim"] > 0
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "reaching_tables.py"), str(out)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "| nonlinear Λ(q), equal margin | 3 pushes, 40–80 N |" in r.stdout and "tercile" in r.stdout
