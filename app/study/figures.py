@@ -103,7 +103,7 @@ POSE_AXES = (
     ("lambda_anisotropy", "anisotropy of Lambda(q0) (max/min eigenvalue)", "log"),
 )
 REACH_AXES = (
-    ("lambda_change_rel", "||Lambda(q_T) - Lambda(q_0)||_F / ||Lambda(q_0)||_F", "log"),
+    ("lambda_change_rel", "||Lambda(q_T) - Lambda(q_0)||_F / ||Lambda(q_0)||_F", "linear"),
     ("reach_distance_m", "reach distance (m)", "linear"),
 )
 
