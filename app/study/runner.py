@@ -16,10 +16,11 @@ ran with, and `linear_s`, the wall time the linearised loop took. With the spec'
 `linear_verdict` (or a margin fraction) the row has the linearised verdict at its own scale.
 A reaching run's k_lim is the smaller of the loop's at rest at the start and at the target
 configuration (`k_lim_start`, `k_lim_target`): the linearised loop is the regulation law's, so
-the scenario's PD gains (the paper's K = 4 N/m, B = 0.001 N s/m in scenarios/reaching.toml,
-next to the reaching law's 12.5 s^-2 x 0.5-3 kg) stand in for the reaching law, which at rest
-at either end commands no force; the observer's fast modes, which k_lim is about, are far
-above both outer loops. No linearised verdict is added to a reaching row.
+the scenario's PD gains (the paper's K = 4 N/m, B = 0.001 N s/m in scenarios/reaching.toml)
+stand in for the reaching law's own outer loop (per unit nominal mass 12.5 s^-2 and 6.5 s^-1,
+through an 80 ms filter, i.e. of the same few N/m); the observer's fast modes, which k_lim is
+about, are far above either outer loop. It is a margin at rest: nothing here linearises the
+loop in motion. No linearised verdict is added to a reaching row.
 
 A reaching run with pushes or obstacles is compared with its unperturbed twin, the same
 scenario without them, run on the same worker first. A worker keeps the last `TWIN_CACHE`
