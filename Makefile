@@ -48,13 +48,17 @@ reproduce: setup
 	$(BIN)/tsdob experiment regulation --out out/regulation --force
 	$(BIN)/tsdob experiment reaching --out out/reaching --force
 
-# The fair comparison across the workspace (studies/fair.toml, 9600 runs), then the README's
-# study tables printed from out/study/fair/summary.json (scripts/fair_tables.py), then the
-# friction split (studies/friction.toml, 1200 runs, ~70 s).
-# With STUDY_WORKERS=2 on 2 shared cores it took 17 min (README, "Reproducing the paper").
+# The fair comparison across the workspace (studies/fair.toml, 9600 runs; 17 min with
+# STUDY_WORKERS=2 on 2 shared cores) and the README's study tables printed from
+# out/study/fair/summary.json (scripts/fair_tables.py); the friction split
+# (studies/friction.toml, 1200 runs, ~70 s); reaching across the workspace
+# (studies/reaching.toml, 1600 runs of 1.5 s, ~4 min) and its tables (scripts/reaching_tables.py;
+# docs/REPRODUCTION.md, "Reaching across the workspace").
 STUDY_WORKERS ?= 2
 study: setup
-	rm -rf out/study/fair out/study/friction
+	rm -rf out/study/fair out/study/friction out/study/reaching
 	$(BIN)/tsdob study studies/fair.toml --workers $(STUDY_WORKERS) --out out/study/fair
 	$(BIN)/python scripts/fair_tables.py out/study/fair
 	$(BIN)/tsdob study studies/friction.toml --workers $(STUDY_WORKERS) --out out/study/friction
+	$(BIN)/tsdob study studies/reaching.toml --workers $(STUDY_WORKERS) --out out/study/reaching
+	$(BIN)/python scripts/reaching_tables.py out/study/reaching

@@ -14,34 +14,51 @@ runs, k_lim searched at the run's own scenario (pose, family, cut-off, gains, fr
 `app.study.linear`; its row records `margin_fraction`, `k_lim` and the `nominal_scale` it
 ran with, and `linear_s`, the wall time the linearised loop took. With the spec's
 `linear_verdict` (or a margin fraction) the row has the linearised verdict at its own scale.
+A reaching run's k_lim is the smaller of the loop's at rest at the start and at the target
+configuration (`k_lim_start`, `k_lim_target`): the linearised loop is the regulation law's, so
+the scenario's PD gains (the paper's K = 4 N/m, B = 0.001 N s/m in scenarios/reaching.toml)
+stand in for the reaching law's own outer loop (per unit nominal mass 12.5 s^-2 and 6.5 s^-1,
+through an 80 ms filter, i.e. of the same few N/m); the observer's fast modes, which k_lim is
+about, are far above either outer loop. It is a margin at rest: nothing here linearises the
+loop in motion. No linearised verdict is added to a reaching row.
+
+A reaching run with pushes or obstacles is compared with its unperturbed twin, the same
+scenario without them, run on the same worker first. A worker keeps the last `TWIN_CACHE`
+traces of push-free reaching runs (keyed by their whole scenario), so the twin of a pushed
+run is usually the trace its push-free grid cell already recorded; a cached trace is the one
+a rerun would give (reset runs are bit-identical), so rows stay a function of (spec, run).
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from app.experiments.margins import with_scale
-from app.experiments.metrics import record
+from app.experiments.metrics import Trace, record
+from app.experiments.reaching import unperturbed
 from app.runtime.sim import Simulation
 from app.scenario import Scenario, ScenarioError, parse, to_dict
 from app.study.linear import LinearCache, MarginError, verdict_columns
-from app.study.metrics import columns, push_columns, run_metrics
+from app.study.metrics import columns, push_columns, reach_metrics, run_metrics
 from app.study.samplers import (
     PoseInfo,
     draw_configuration,
     draw_factors,
     draw_pushes,
+    draw_reach,
     pose_info,
     scenario_seed,
 )
 from app.study.spec import Spec, apply, get_path
 
 DRAW_CACHE = 8  # samples whose draws a worker keeps (batches hold consecutive runs)
+TWIN_CACHE = 16  # push-free reaching traces a worker keeps (a sample's cells x variants)
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +67,7 @@ class Draw:
 
     overrides: dict[str, Any]
     columns: dict[str, Any]
+    q_target_deg: tuple[float, ...] | None = None  # a reach's target configuration
 
 
 def key_columns(spec: Spec, run: int) -> dict[str, Any]:
@@ -68,6 +86,7 @@ class Runner:
         self.sim = Simulation(parse(spec.base, f"{spec.source} [base]"))
         self._draws: dict[int, Draw] = {}
         self._poses: dict[tuple[float, ...], PoseInfo] = {}
+        self._twins: dict[str, Trace] = {}
         self.linear = LinearCache()  # its own model (~1 ms to build), used only when the spec asks
 
     def draw(self, sample: int) -> Draw:
@@ -83,13 +102,19 @@ class Runner:
         ov = draw_factors(s.factors, s.seed, sample)
         ov["seed"] = scenario_seed(s.seed, sample)
         cols: dict[str, Any] = {}
+        q_target: tuple[float, ...] | None = None
         if s.configuration is not None:
             c = draw_configuration(s.configuration, s.seed, sample, self.sim.model, self.sim.plant)
             ov["robot.q0_deg"] = list(c.q0_deg)
             cols["configuration_tries"] = c.tries
+            if s.reach is not None:
+                r = draw_reach(s.reach, s.configuration, c, s.seed, sample, self.sim.model, self.sim.plant)
+                ov["reaching.target"] = list(r.target)
+                cols.update(r.columns())
+                q_target = r.q_target_deg
         if s.pushes is not None:
             ov["push"] = draw_pushes(s.pushes, s.seed, sample)
-        return Draw(ov, cols)
+        return Draw(ov, cols, q_target)
 
     def pose(self, q0_deg: tuple[float, ...]) -> PoseInfo:
         p = self._poses.get(q0_deg)
@@ -114,12 +139,17 @@ class Runner:
         try:
             doc, d = self.document(run)
             scn = parse(doc, f"{self.spec.source} run {run}")
-            scn = self._linearised(scn, self.spec.margin_fractions[self.spec.locate(run)[2]], row)
+            scn = self._linearised(scn, self.spec.margin_fractions[self.spec.locate(run)[2]], row, d)
             norm = to_dict(scn)
             row.update(self._inputs(norm, d))
-            self.sim.reset(scn)
-            tr = record(self.sim, quiet=True)
-            row.update(run_metrics(tr, norm.get("push", [])))
+            if scn.mode == "reaching":
+                twin = self._twin(unperturbed(scn)) if scn.push or scn.obstacle else None
+                tr = self._record(scn)
+                row.update(reach_metrics(tr, twin, norm.get("push", [])))
+            else:
+                self.sim.reset(scn)
+                tr = record(self.sim, quiet=True)
+                row.update(run_metrics(tr, norm.get("push", [])))
         except (ScenarioError, MarginError) as e:
             row.update(status="error", message=str(e))
         except Exception as e:  # a run that raises is a row, never a crash of the study
@@ -127,11 +157,41 @@ class Runner:
         row["wall_s"] = time.perf_counter() - wall
         return row
 
-    def _linearised(self, scn: Scenario, fraction: float | None, row: dict[str, Any]) -> Scenario:
+    def _record(self, scn: Scenario) -> Trace:
+        """The run of `scn`, kept as a twin when it has no pushes and no obstacles."""
+        if scn.push or scn.obstacle:
+            self.sim.reset(scn)
+            return record(self.sim, quiet=True)
+        return self._twin(scn)
+
+    def _twin(self, scn: Scenario) -> Trace:
+        key = json.dumps(to_dict(scn), sort_keys=True, default=str)
+        tr = self._twins.pop(key, None)  # (re-inserted: the cache drops the least recently used)
+        if tr is None:
+            if len(self._twins) >= TWIN_CACHE:
+                self._twins.pop(next(iter(self._twins)))
+            self.sim.reset(scn)
+            tr = record(self.sim, quiet=True)
+        self._twins[key] = tr
+        return tr
+
+    def _linearised(self, scn: Scenario, fraction: float | None, row: dict[str, Any], d: Draw) -> Scenario:
         """Resolve a margin fraction into the nominal scale, and add the linear verdict."""
         if fraction is None and not self.spec.linear_verdict:
             return scn
         t0 = time.perf_counter()
+        if scn.mode == "reaching":
+            assert fraction is not None  # the spec refuses linear_verdict for reaching
+            if d.q_target_deg is None:
+                raise MarginError("a reaching run's k_lim needs the target configuration of [sample.reach]")
+            at_target = replace(scn, robot=replace(scn.robot, q0_deg=d.q_target_deg))
+            k0, k1 = self.linear.k_lim(scn), self.linear.k_lim(at_target)
+            k = min(k0, k1)
+            scn = with_scale(scn, fraction * k)
+            row.update(margin_fraction=fraction, k_lim=k, k_lim_start=k0, k_lim_target=k1)
+            row["nominal_scale"] = float(scn.controller.nominal_scale)
+            row["linear_s"] = time.perf_counter() - t0
+            return scn
         if fraction is not None:
             k = self.linear.k_lim(scn)
             scn = with_scale(scn, fraction * k)
@@ -162,6 +222,8 @@ class Runner:
                 "lambda_anisotropy": p.lambda_anisotropy,
             }
         )
+        if norm["mode"] == "reaching":
+            out.update(columns("reaching.target", norm["reaching"]["target"]))
         out.update(d.columns)
         out.update(push_columns(norm.get("push", [])))
         return out
