@@ -389,3 +389,19 @@ def test_summary_statistics_against_hand_counts() -> None:
     assert p["win_rate"] == 1.5 / 4
     lo, hi = p["ci95"]
     assert 0.0 <= lo <= p["win_rate"] <= hi <= 1.0 and lo < hi
+
+
+def test_every_canonical_spec_loads_and_its_first_run_is_a_valid_scenario() -> None:
+    from app.scenario import parse
+    from app.study.runner import Runner
+
+    specs = sorted((ROOT / "studies").glob("*.toml"))
+    assert len(specs) >= 7
+    for path in specs:
+        spec = load_spec(path)  # a SpecError names the file and the field
+        r = Runner(spec)
+        try:
+            doc, _ = r.document(0)
+            parse(doc, f"{path.name} run 0")
+        finally:
+            r.close()

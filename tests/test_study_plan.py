@@ -48,3 +48,4 @@ def test_the_benchmark_case_fills_every_round() -> None:
     assert [len(b) for b in work] == [15] * 16
     assert [len(b) for b in plan(replace(SPEC, batch=2), list(range(8)), 4)] == [2, 2, 2, 2]
     assert plan(SPEC, [], 2) == []
+
