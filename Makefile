@@ -48,11 +48,11 @@ reproduce: setup
 	$(BIN)/tsdob experiment regulation --out out/regulation --force
 	$(BIN)/tsdob experiment reaching --out out/reaching --force
 
-# The fair comparison across the workspace (studies/fair.toml, 9600 runs; 17 min with
-# STUDY_WORKERS=2 on 2 shared cores) and the README's study tables printed from
+# The fair comparison across the workspace (studies/fair.toml, 9600 runs; 7.8 min with
+# STUDY_WORKERS=2 on 2 cores) and the README's study tables printed from
 # out/study/fair/summary.json (scripts/fair_tables.py); the friction split
-# (studies/friction.toml, 1200 runs, ~70 s); reaching across the workspace
-# (studies/reaching.toml, 1600 runs of 1.5 s, ~4 min) and its tables (scripts/reaching_tables.py;
+# (studies/friction.toml, 1200 runs, 30 s); reaching across the workspace
+# (studies/reaching.toml, 1600 runs of 1.5 s, 2.7 min) and its tables (scripts/reaching_tables.py;
 # docs/REPRODUCTION.md, "Reaching across the workspace").
 STUDY_WORKERS ?= 2
 study: setup

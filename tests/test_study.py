@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from helpers import SEED
+from study_util import study_rows, write_spec
 
 from app.experiments.metrics import record, simulate
 from app.paths import ROOT, SCENARIOS
@@ -57,14 +58,10 @@ controller.observer = "nonlinear"
 
 
 def _spec(tmp_path: Path, text: str = SMALL, name: str = "small.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text)
-    return p
+    return write_spec(tmp_path / name, text)
 
 
-def _rows(out: Path) -> list[dict]:
-    t = pq.read_table(out / "results.parquet")
-    return [{k: v for k, v in r.items() if k != "wall_s"} for r in t.to_pylist()]
+_rows = study_rows
 
 
 def _cli(*args: str, **kw) -> subprocess.CompletedProcess:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from study_util import cut_spec
 
 from app.experiments.margins import LinearLoop, is_stable, scale_limit, with_scale
 from app.model import ArmModel
@@ -110,19 +111,13 @@ def test_a_bad_margin_fraction_names_the_field(variant: str, field: str) -> None
 
 def _tiny_fair(tmp_path: Path) -> Path:
     """studies/fair.toml itself, cut to one configuration and 0.3 s runs."""
-    text = FAIR.read_text()
-    for old, new in (
+    return cut_spec(FAIR, tmp_path / "fair_tiny.toml", (
         ("samples = 300", "samples = 1"),
         ("duration = 0.8", "duration = 0.3"),
         ("duration_s = [0.05, 0.15]", "duration_s = [0.03, 0.06]"),
         ("window_s = [0.05, 0.75]", "window_s = [0.05, 0.28]"),
         ('base = "../scenarios/regulation.toml"', f'base = "{SCENARIOS / "regulation.toml"}"'),
-    ):
-        assert text.count(old) == 1, old
-        text = text.replace(old, new)
-    p = tmp_path / "fair_tiny.toml"
-    p.write_text(text)
-    return p
+    ))
 
 
 def test_the_fair_spec_runs_end_to_end_with_every_family_and_the_same_rows_on_two_workers(

@@ -10,9 +10,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 import pytest
 from helpers import SEED
+from study_util import cut_spec, study_rows, write_spec
 
 from app.experiments.metrics import simulate
 from app.experiments.reaching import deviation, movement, unperturbed
@@ -66,14 +66,10 @@ random = {{}}
 
 
 def _spec(tmp_path: Path, text: str = SMALL, name: str = "reach.toml") -> Path:
-    p = tmp_path / name
-    p.write_text(text)
-    return p
+    return write_spec(tmp_path / name, text)
 
 
-def _rows(out: Path) -> list[dict]:
-    t = pq.read_table(out / "results.parquet")
-    return [{k: v for k, v in r.items() if k != "wall_s"} for r in t.to_pylist()]
+_rows = study_rows
 
 
 @pytest.fixture(scope="module")
@@ -301,22 +297,14 @@ def test_the_canonical_reaching_spec_runs_end_to_end_and_its_tables_print(tmp_pa
     assert parse(spec.base).mode == "reaching" and parse(spec.base).obstacle == ()
     cluster = load(ROOT / "studies" / "reaching_cluster.toml")  # the documented cluster size
     assert cluster.samples == 10 * spec.samples and cluster.n_runs == 3 * 10 * spec.n_runs
-    text = path.read_text()
-    for old, new in (
+    tiny = cut_spec(path, tmp_path / "reaching_tiny.toml", (
         ("samples = 200", "samples = 1"),
         ("obstacle = []", "obstacle = []\nduration = 0.6"),
         ("window_s = [0.05, 1.0]", "window_s = [0.05, 0.55]"),
         ('base = "../scenarios/reaching.toml"', f'base = "{SCENARIOS / "reaching.toml"}"'),
-    ):
-        assert text.count(old) == 1, old
-        text = text.replace(old, new)
+    ))
     out = tmp_path / "canonical"
-    assert (
-        main(
-            [str(_spec(tmp_path, text, "reaching_tiny.toml")), "--out", str(out), "--workers", "1", "--quiet"]
-        )
-        == 0
-    )
+    assert main([str(tiny), "--out", str(out), "--workers", "1", "--quiet"]) == 0
     rows = _rows(out)
     assert len(rows) == 8 and all(r["status"] in ("ok", "unstable") for r in rows)
     for r in rows:
