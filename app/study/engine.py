@@ -30,7 +30,7 @@ from app.paths import ROOT
 from app.study.spec import Spec
 
 Rows = list[dict[str, Any]]
-MAX_AUTO_BATCH = 16  # runs per task at most when automatic (~1-2 s of work per task)
+MAX_AUTO_BATCH = 16  # runs per task at most when automatic (~1 s of 0.8 s regulation runs)
 TASKS_PER_WORKER = 8  # automatic batches: at least this many tasks per worker (load balance, a short tail)
 IN_FLIGHT_PER_WORKER = 2  # tasks queued per worker, so none waits for the parent
 ALONE_DEATHS = 2  # a batch whose worker died this often with the batch alone in the pool: failed rows
