@@ -8,7 +8,10 @@ DIR/summary.json, computed by the study engine (a run that did not hold counts a
 here). The peak speed and the peak's place in the movement are no ranked metric (neither
 lower nor higher is better): their median [p90] is taken here from DIR/results.parquet,
 over the runs that completed, with the summary's quantile (each a run's own value).
-`make study` prints them after the run.
+So is the joint-limit table: the fraction of runs with a joint at its limit
+(`joint_limit_hit`), and the paired path-deviation win rate again over the reaches where no
+run of the pair, pushed or not, touched a limit (`app.study.summary.paired`, bootstrap
+seed 0). `make study` prints them after the run.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fair_tables import win  # the paired win rate of a over b, either order
+
+from app.study.summary import paired
 
 VARIANTS = (
     ("lumped_paper", "lumped, paper M′, c = 1"),
@@ -120,6 +125,36 @@ def terciles(s: dict[str, Any]) -> list[str]:
     return lines
 
 
+def limits(rows: list[dict[str, Any]]) -> list[str]:
+    if not rows or "joint_limit_hit" not in rows[0]:
+        return []
+    lines = [
+        "Joint limits: fraction of runs with a joint at its limit; then the paired win rate on "
+        "`path_dev_max_mm` over the pushed reaches where none of the pair's four runs touched one:",
+        "",
+        "| variant | " + " | ".join(label for _, label in CELLS) + " |",
+        "|---|" + "---|" * len(CELLS),
+    ]
+    for n, label in VARIANTS:
+        out = [label]
+        for cell, _ in CELLS:
+            rs = [r for r in rows
+                  if r["variant"] == n and r["cell"] == cell and r.get("joint_limit_hit") is not None]
+            out.append(f"{np.mean([bool(r['joint_limit_hit']) for r in rs]):.3f}" if rs else "—")
+        lines.append("| " + " | ".join(out) + " |")
+    lines += ["", "| nonlinear vs lumped | reaches with no limit touched | win rate [95 % CI] |",
+              "|---|---|---|"]
+    for a, b, label in PAIRS:
+        hit = {r["sample"] for r in rows if r["variant"] in (a, b) and r.get("joint_limit_hit") is not False}
+        pick = [r for r in rows if r["cell"] == "pushes=random" and r["sample"] not in hit]
+        p = paired([r for r in pick if r["variant"] == a], [r for r in pick if r["variant"] == b],
+                   "path_dev_max_mm", 0)
+        lo, hi = p["ci95"]
+        ci = "n/a" if p["win_rate"] is None else f"{p['win_rate']:.2f} [{lo:.2f}, {hi:.2f}]"
+        lines.append(f"| {label} | {p['pairs']} | {ci} |")
+    return lines
+
+
 def main(argv: list[str]) -> int:
     d = Path(argv[0] if argv else "out/study/reaching")
     s = json.loads((d / "summary.json").read_text())
@@ -135,6 +170,8 @@ def main(argv: list[str]) -> int:
     print("\n".join(wins(s)))
     print()
     print("\n".join(terciles(s)))
+    print()
+    print("\n".join(limits(rows)))
     print()
     print(
         "median k_lim (the smaller of start and target): "

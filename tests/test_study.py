@@ -402,3 +402,23 @@ def test_every_canonical_spec_loads_and_its_first_run_is_a_valid_scenario() -> N
             parse(doc, f"{path.name} run 0")
         finally:
             r.close()
+
+
+def test_limit_columns_measure_the_closest_approach_to_a_joint_limit() -> None:
+    from app.study.metrics import LIMIT_HIT_DEG, limit_columns
+
+    lower, upper = np.full(7, -1.0), np.full(7, 1.0)
+    q = np.zeros((5, 7))
+    q[3, 4] = 1.0 - np.deg2rad(2.0)  # joint 5 comes within 2 deg of its upper limit
+    c = limit_columns(q, lower, upper)
+    assert c["joint_limit_margin_deg"] == pytest.approx(2.0) and not c["joint_limit_hit"]
+    q[4, 1] = -1.0 - np.deg2rad(0.1)  # joint 2 pushed 0.1 deg past its lower limit
+    c = limit_columns(q, lower, upper)
+    assert c["joint_limit_margin_deg"] == pytest.approx(-0.1) and c["joint_limit_hit"]
+    assert LIMIT_HIT_DEG > 0
+
+
+def test_every_row_says_how_close_its_joints_came_to_their_limits(one_worker: Path) -> None:
+    rows = _rows(one_worker)
+    assert all(isinstance(r["joint_limit_margin_deg"], float) for r in rows)
+    assert all(r["joint_limit_hit"] == (r["joint_limit_margin_deg"] < 0.5) for r in rows)

@@ -10,6 +10,11 @@ or to the end).
 A reaching run's metrics are `reach_metrics`: the movement numbers of
 `app.experiments.reaching.movement` and, for a run with pushes, its deviation from its
 unperturbed twin (`app.experiments.reaching.deviation`).
+
+Every run also gets `limit_columns`: how close its joints came to their limits. PyBullet
+enforces the URDF's limits with a constraint torque that neither the controller's model nor
+the ground-truth f_ext knows, so a run with a joint at its limit is not one of the observer
+alone (the sampled configurations keep a margin; the motion between them need not).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from app.plant import DT
 
 STATUSES = ("ok", "unstable", "error", "failed")
 REACHED_MM = 50.0  # a reach "held": completed and ended within this of its target
+LIMIT_HIT_DEG = 0.5  # a joint this close to a limit (or past it) counts as at the limit
 
 # units of scenario fields, by the field's last key (column names carry them)
 UNITS = {
@@ -142,6 +148,13 @@ MOVEMENT = (  # app.experiments.reaching.movement's numbers a reaching row keeps
     "error_at_movement_end_mm",
 )
 DEVIATION = ("path_dev_max_mm", "path_dev_rms_mm", "path_dist_max_mm", "path_dist_rms_mm")
+
+
+def limit_columns(q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> dict[str, Any]:
+    """`joint_limit_margin_deg`: the smallest distance of any joint to its limit over the run
+    (q: (n, 7) rad; negative past it); `joint_limit_hit`: that margin < LIMIT_HIT_DEG."""
+    margin = float(np.rad2deg(np.minimum(q - lower, upper - q).min()))
+    return {"joint_limit_margin_deg": margin, "joint_limit_hit": margin < LIMIT_HIT_DEG}
 
 
 def reach_metrics(tr: Trace, twin: Trace | None, pushes: list[dict[str, Any]]) -> dict[str, Any]:

@@ -45,7 +45,7 @@ from app.experiments.reaching import unperturbed
 from app.runtime.sim import Simulation
 from app.scenario import Scenario, ScenarioError, parse, to_dict
 from app.study.linear import LinearCache, MarginError, verdict_columns
-from app.study.metrics import columns, push_columns, reach_metrics, run_metrics
+from app.study.metrics import columns, limit_columns, push_columns, reach_metrics, run_metrics
 from app.study.samplers import (
     PoseInfo,
     draw_configuration,
@@ -150,6 +150,7 @@ class Runner:
                 self.sim.reset(scn)
                 tr = record(self.sim, quiet=True)
                 row.update(run_metrics(tr, norm.get("push", [])))
+            row.update(limit_columns(tr.q, self.sim.model.q_lower, self.sim.model.q_upper))
         except (ScenarioError, MarginError) as e:
             row.update(status="error", message=str(e))
         except Exception as e:  # a run that raises is a row, never a crash of the study
