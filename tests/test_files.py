@@ -72,7 +72,9 @@ def test_a_device_is_refused_without_reading_it(files: ScenarioFiles) -> None:
     try:
         os.mknod(dev, 0o600 | 0o020000, os.makedev(1, 5))  # a character device like /dev/zero
     except PermissionError:
-        pytest.skip("cannot create a device node here")
+        if os.geteuid() == 0:  # the README's test command runs as root (apt): there it must run
+            raise
+        pytest.skip("cannot create a device node here (needs CAP_MKNOD; runs as root)")
     assert _timed_refusal(files, "zero.toml") == "zero.toml: not a regular file"
 
 
