@@ -15,15 +15,18 @@ from typing import Any
 from app.study.runner import run_batch
 
 
-def dying_batch(always: set[int], once: set[int], marker_dir: Path, runs: list[int]) -> list[dict[str, Any]]:
-    d = marker_dir
+def _die_if_due(always: set[int], once: set[int], marker_dir: Path, runs: list[int]) -> None:
     if always & set(runs):
         os.kill(os.getpid(), signal.SIGKILL)
     for r in once & set(runs):
-        marker = d / f"died-{r}"
+        marker = marker_dir / f"died-{r}"
         if not marker.exists():
             marker.write_text("")
             os.kill(os.getpid(), signal.SIGKILL)
+
+
+def dying_batch(always: set[int], once: set[int], marker_dir: Path, runs: list[int]) -> list[dict[str, Any]]:
+    _die_if_due(always, once, marker_dir, runs)
     return run_batch(runs)
 
 
@@ -33,11 +36,5 @@ def dying_ray_batch(
     """The Ray task's form (spec, runs) of `dying_batch`."""
     from app.study.runner import runner_for
 
-    if always & set(runs):
-        os.kill(os.getpid(), signal.SIGKILL)
-    for r in once & set(runs):
-        marker = marker_dir / f"died-{r}"
-        if not marker.exists():
-            marker.write_text("")
-            os.kill(os.getpid(), signal.SIGKILL)
+    _die_if_due(always, once, marker_dir, runs)
     return runner_for(spec).run_batch(runs)
