@@ -215,7 +215,7 @@ def split_rho(ev: np.ndarray, split_hz: float) -> tuple[float, float]:
     )
 
 
-def _bisect_log(ok: Any, lo: float, hi: float, steps: int) -> float:
+def bisect_log(ok: Any, lo: float, hi: float, steps: int) -> float:
     """Largest x in [lo, hi] with ok(x), given ok(lo) and not ok(hi) (geometric bisection)."""
     for _ in range(steps):
         mid = math.sqrt(lo * hi)
@@ -259,13 +259,13 @@ def scale_limit(
             hi *= 2.0
         if hi > MAX_SCALE:
             return None, "above search bound"
-        return _bisect_log(ok, hi / 2.0, hi, steps), "found"
+        return bisect_log(ok, hi / 2.0, hi, steps), "found"
     lo = 0.5
     while lo >= 1.0 / MAX_SCALE and not ok(lo):
         lo /= 2.0
     if lo < 1.0 / MAX_SCALE:
         return None, "no stable scale found"
-    return _bisect_log(ok, lo, lo * 2.0, steps), "found (below 1)"
+    return bisect_log(ok, lo, lo * 2.0, steps), "found (below 1)"
 
 
 def margins_at(s: Scenario, family: str, cutoff_hz: float, model: ArmModel) -> dict[str, Any]:
@@ -312,7 +312,7 @@ def stable_cutoff_limit(s: Scenario, family: str, model: ArmModel) -> dict[str, 
             break
     limit = last_ok
     if last_ok is not None and first_bad is not None:
-        limit = _bisect_log(ok, last_ok, first_bad, CUTOFF_BISECT_STEPS)
+        limit = bisect_log(ok, last_ok, first_bad, CUTOFF_BISECT_STEPS)
     return {
         "family": family,
         "max_stable_cutoff_hz": limit,

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from app.experiments.margins import bisect_log
 from app.experiments.metrics import (
     AXES,
     Trace,
@@ -156,14 +157,8 @@ def _stability_limit(s: Scenario, mode: str, run: Any) -> dict[str, Any]:
             break
     limit = last_ok
     if last_ok is not None and first_bad is not None:
-        lo, hi = last_ok, first_bad
-        for _ in range(BISECT_STEPS):
-            mid = math.sqrt(lo * hi)
-            if _held(run(_with_cutoff(s, mode, mid), f"{mode} {mid:.0f} Hz")):
-                lo = mid
-            else:
-                hi = mid
-        limit = lo
+        limit = bisect_log(lambda fc: _held(run(_with_cutoff(s, mode, fc), f"{mode} {fc:.0f} Hz")),
+                           last_ok, first_bad, BISECT_STEPS)
     return {"rows": rows, "max_stable_cutoff_hz": limit, "first_unstable_cutoff_hz": first_bad,
             "criterion": f"no SimulationUnstable and |deviation| < {STABLE_MAX_MM:g} mm in the run",
             "searched_up_to_hz": STABILITY_CUTOFFS_HZ[-1]}
