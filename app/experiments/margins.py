@@ -131,7 +131,6 @@ class LinearLoop:
         self.dob.reset(t.eta.copy(), t)
         self.s0 = np.concatenate([self.q0, np.zeros(NV)])
         self.c0 = self.dob.state()
-        self._at_s0: tuple[np.ndarray, np.ndarray] | None = None  # the plant's Minv, C v + g at s0
         self.A = self._jacobian(plant_columns)
         self.plant_columns = self.A[:, : self.s0.size].copy()
         lam_min = float(np.linalg.eigvalsh(lam).min())
@@ -145,13 +144,8 @@ class LinearLoop:
         self.dob.record(f)
         c_next = self.dob.state()
         q, v = s[:NV], s[NV:]
-        if self._at_s0 is not None and np.array_equal(s, self.s0):  # the m and c columns: s = s0
-            Minv, n = self._at_s0
-        else:
-            Minv = self.model.update(q, v, rates=False).Minv.copy()
-            n = self.model.inverse_dynamics(q, v, np.zeros(NV))  # C v + g
-            if self._at_s0 is None and np.array_equal(s, self.s0):
-                self._at_s0 = (Minv, n.copy())
+        Minv = self.model.update(q, v, rates=False).Minv.copy()
+        n = self.model.inverse_dynamics(q, v, np.zeros(NV))  # C v + g
         v_next = v + DT * (Minv @ (tau - self.viscous * v - n))
         return np.concatenate([q + DT * v_next, v_next]), c_next
 
