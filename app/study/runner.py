@@ -34,8 +34,9 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -79,6 +80,21 @@ def key_columns(spec: Spec, run: int) -> dict[str, Any]:
     return out
 
 
+K = TypeVar("K")
+V = TypeVar("V")
+
+
+def _cached(cache: dict[K, V], key: K, size: int, make: Callable[[], V]) -> V:
+    """cache[key], made by `make` when absent; a full cache drops its least recently used entry."""
+    v = cache.pop(key, None)  # re-inserted below: the dict's order is the order of use
+    if v is None:
+        if len(cache) >= size:
+            cache.pop(next(iter(cache)))
+        v = make()
+    cache[key] = v
+    return v
+
+
 class Runner:
     def __init__(self, spec: Spec) -> None:
         self.spec = spec
@@ -90,12 +106,7 @@ class Runner:
         self.linear = LinearCache()  # its own model (~1 ms to build), used only when the spec asks
 
     def draw(self, sample: int) -> Draw:
-        d = self._draws.get(sample)
-        if d is None:
-            if len(self._draws) >= DRAW_CACHE:
-                self._draws.pop(next(iter(self._draws)))
-            d = self._draws[sample] = self._draw(sample)
-        return d
+        return _cached(self._draws, sample, DRAW_CACHE, lambda: self._draw(sample))
 
     def _draw(self, sample: int) -> Draw:
         s = self.spec
@@ -117,12 +128,8 @@ class Runner:
         return Draw(ov, cols, q_target)
 
     def pose(self, q0_deg: tuple[float, ...]) -> PoseInfo:
-        p = self._poses.get(q0_deg)
-        if p is None:
-            if len(self._poses) >= DRAW_CACHE:
-                self._poses.pop(next(iter(self._poses)))
-            p = self._poses[q0_deg] = pose_info(self.sim.model, np.deg2rad(np.array(q0_deg, float)))
-        return p
+        return _cached(self._poses, q0_deg, DRAW_CACHE,
+                       lambda: pose_info(self.sim.model, np.deg2rad(np.array(q0_deg, float))))
 
     def document(self, run: int) -> tuple[dict[str, Any], Draw]:
         """The scenario document of a run: base, draws, grid cell, variant (in that order)."""
@@ -166,15 +173,11 @@ class Runner:
         return self._twin(scn)
 
     def _twin(self, scn: Scenario) -> Trace:
-        key = json.dumps(to_dict(scn), sort_keys=True, default=str)
-        tr = self._twins.pop(key, None)  # (re-inserted: the cache drops the least recently used)
-        if tr is None:
-            if len(self._twins) >= TWIN_CACHE:
-                self._twins.pop(next(iter(self._twins)))
+        def run() -> Trace:
             self.sim.reset(scn)
-            tr = record(self.sim, quiet=True)
-        self._twins[key] = tr
-        return tr
+            return record(self.sim, quiet=True)
+
+        return _cached(self._twins, json.dumps(to_dict(scn), sort_keys=True, default=str), TWIN_CACHE, run)
 
     def _linearised(self, scn: Scenario, fraction: float | None, row: dict[str, Any], d: Draw) -> Scenario:
         """Resolve a margin fraction into the nominal scale, and add the linear verdict."""
